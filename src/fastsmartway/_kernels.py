@@ -1,0 +1,306 @@
+"""numba kernels of the spatial describer.
+
+Private. The public wrappers in :mod:`fastsmartway.describe` validate their
+input once and hand these kernels clean arrays:
+
+* ``depths``: a tuple of C-ordered float32 ``(H_i, W_i)`` z-depth images in
+  metres, one per view (a homogeneous tuple, so one call covers all views);
+* ``tables``: a tuple of float64 ``(2, W_i)`` per-column tables (see
+  :func:`scan_columns`), computed once per camera;
+* ``params``: float64 ``(n_views, 7)`` rows of
+  ``fx, fy, cx, cy, height_m, pitch_rad, yaw_rad`` (pitch positive down,
+  yaw counter-clockwise positive).
+
+Angles are radians here. Everything the kernels call lives in this file,
+because numba's cache does not notice changes in other modules. Every kernel
+has a slow, literal numpy twin in ``tests/naive.py`` that it must agree with.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True, nogil=True)
+def wrap_rad(angle: float) -> float:
+    """``angle`` moved into (-pi, pi]."""
+    return angle - _TWO_PI * math.ceil((angle - math.pi) / _TWO_PI)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _obstacle_band(lens_h, drop, min_h, max_h, max_range):
+    """The depths ``z`` of one image row whose points are obstacles.
+
+    A pixel of depth ``z`` in a row that drops ``drop`` metres per metre of
+    depth lies ``lens_h - z * drop`` above the floor; it is an obstacle when
+    that height is in ``[min_h, max_h]`` and ``0 < z <= max_range``. Solved
+    for ``z`` once per row, the per-pixel test is two comparisons. Returns
+    float32 ``(low, high)``; an empty band has ``low > high``.
+    """
+    # |drop| below 1e-12 changes a point's height by less than 1e-11 m over
+    # any sensible range: such a row is level
+    if drop > 1e-12:
+        low = (lens_h - max_h) / drop
+        high = (lens_h - min_h) / drop
+    elif drop < -1e-12:
+        low = (lens_h - min_h) / drop
+        high = (lens_h - max_h) / drop
+    elif min_h <= lens_h <= max_h:
+        low = 0.0
+        high = max_range
+    else:
+        low = 1.0
+        high = 0.0
+    # 1e-38 is the smallest positive normal float32: "z > 0" without denormals.
+    # Clamping to [0, 2 * max_range] keeps an empty band empty and the float32
+    # cast finite when a row is nearly level (drop close to 0).
+    low = min(max(low, 1e-38), 2.0 * max_range)
+    high = max(min(high, max_range), 0.0)
+    return np.float32(low), np.float32(high)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cell(z, k, low, high, free2):
+    """What one pixel adds to its column's running minimum (see _scan_view)."""
+    g2 = z * z * k
+    return g2 if (z >= low) & (z <= high) else free2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_terms(v, cy, fy, cos_p, sin_p, lens_h, min_h, max_h, max_range):
+    ry = (v - cy) / fy
+    forward = cos_p - ry * sin_p  # forward metres per metre of depth
+    drop = sin_p + ry * cos_p  # metres below the lens per metre of depth
+    low, high = _obstacle_band(lens_h, drop, min_h, max_h, max_range)
+    return np.float32(forward * forward), low, high
+
+
+@njit(cache=True, nogil=True)
+def _scan_view(
+    depth, lateral2, best, first_row, cy, fy, cos_p, sin_p, lens_h, min_h, max_h, max_range
+):
+    """Fold rows ``first_row..H-1`` of one view into ``best`` (float32, squared metres).
+
+    ``best`` starts at ``max_range**2`` ("free as far as the sensor sees")
+    and keeps, per column, the smallest squared ground distance of an
+    obstacle point. Branch-free float32 arithmetic, four rows per pass, so
+    that LLVM vectorises the column loop. Whether a column that stayed at
+    ``max_range**2`` saw anything at all is settled afterwards, column by
+    column (usually by its first pixel): such a column with no valid pixel
+    (``z > 0`` is False for NaN) is set to ``+inf``, "no data".
+    """
+    free2 = np.float32(max_range * max_range)
+    height, width = depth.shape
+    v = first_row
+    while v + 4 <= height:
+        k0, lo0, hi0 = _row_terms(v, cy, fy, cos_p, sin_p, lens_h, min_h, max_h, max_range)
+        k1, lo1, hi1 = _row_terms(v + 1, cy, fy, cos_p, sin_p, lens_h, min_h, max_h, max_range)
+        k2, lo2, hi2 = _row_terms(v + 2, cy, fy, cos_p, sin_p, lens_h, min_h, max_h, max_range)
+        k3, lo3, hi3 = _row_terms(v + 3, cy, fy, cos_p, sin_p, lens_h, min_h, max_h, max_range)
+        r0 = depth[v]
+        r1 = depth[v + 1]
+        r2 = depth[v + 2]
+        r3 = depth[v + 3]
+        for u in range(width):
+            l2 = lateral2[u]
+            a = _cell(r0[u], k0 + l2, lo0, hi0, free2)
+            b = _cell(r1[u], k1 + l2, lo1, hi1, free2)
+            c = _cell(r2[u], k2 + l2, lo2, hi2, free2)
+            e = _cell(r3[u], k3 + l2, lo3, hi3, free2)
+            a = a if a < b else b
+            c = c if c < e else e
+            a = a if a < c else c
+            current = best[u]
+            best[u] = a if a < current else current
+        v += 4
+    while v < height:
+        k0, lo0, hi0 = _row_terms(v, cy, fy, cos_p, sin_p, lens_h, min_h, max_h, max_range)
+        r0 = depth[v]
+        for u in range(width):
+            a = _cell(r0[u], k0 + lateral2[u], lo0, hi0, free2)
+            current = best[u]
+            best[u] = a if a < current else current
+        v += 1
+    for u in range(width):
+        if best[u] >= free2:
+            blind = True
+            for row in range(first_row, height):
+                if depth[row, u] > 0:
+                    blind = False
+                    break
+            if blind:
+                best[u] = np.inf
+
+
+@njit(cache=True, nogil=True)
+def scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range):
+    """Per-column nearest obstacle of every view.
+
+    ``tables[i]`` is float64 ``(2, W_i)``: row 0 the angle of each column off
+    the optical axis, ``atan2((u - cx) / fx, cos(pitch))`` in radians (left
+    of the axis is negative), row 1 the squared lateral ray slope
+    ``((u - cx) / fx) ** 2``. They depend only on the camera, so the caller
+    computes them once per camera.
+
+    Returns ``(azimuth_rad, distance_m, owner)``, each of length ``sum(W_i)``,
+    views concatenated in order. ``distance_m`` is the minimum ground-plane
+    distance over the column's obstacle points (valid pixels with depth
+    within ``max_range`` whose height above the floor lies in
+    ``[min_h, max_h]``), ``max_range`` where the column has valid pixels but
+    no obstacle, NaN where it has no valid pixel; clipped to ``max_range``.
+    ``owner`` is the index of the view each column came from.
+    """
+    n_views = len(depths)
+    total = 0
+    for i in range(n_views):
+        total += depths[i].shape[1]
+    azimuth = np.empty(total, np.float64)
+    distance = np.empty(total, np.float64)
+    owner = np.empty(total, np.int64)
+    start = 0
+    for i in range(n_views):
+        depth = depths[i]
+        table = tables[i]
+        height, width = depth.shape
+        yaw = wrap_rad(params[i, 6])
+        lateral2 = np.empty(width, np.float32)
+        for u in range(width):
+            lateral2[u] = table[1, u]
+            # |yaw| <= pi and |offset| < pi/2, so one step of wrapping suffices
+            a = yaw - table[0, u]
+            if a > math.pi:
+                a -= _TWO_PI
+            elif a <= -math.pi:
+                a += _TWO_PI
+            azimuth[start + u] = a
+            owner[start + u] = i
+        best = np.full(width, max_range * max_range, np.float32)
+        _scan_view(
+            depth, lateral2, best, height // 2 if bottom_half else 0,
+            params[i, 3], params[i, 1], math.cos(params[i, 5]), math.sin(params[i, 5]),
+            params[i, 4], min_h, max_h, max_range,
+        )  # fmt: skip
+        for u in range(width):
+            if best[u] == np.inf:
+                distance[start + u] = np.nan
+            else:
+                distance[start + u] = min(math.sqrt(np.float64(best[u])), max_range)
+        start += width
+    return azimuth, distance, owner
+
+
+@njit(cache=True, nogil=True)
+def read_once(depths, bottom_half):
+    """Sum every pixel the describer reads, once: the floor of what a scan can cost.
+
+    Used only by the benchmarks as the read-only baseline.
+    """
+    total = np.float32(0.0)
+    for i in range(len(depths)):
+        depth = depths[i]
+        height, width = depth.shape
+        acc = np.zeros(width, np.float32)
+        for v in range(height // 2 if bottom_half else 0, height):
+            row = depth[v]
+            for u in range(width):
+                acc[u] += row[u]
+        total += acc.sum()
+    return total
+
+
+@njit(cache=True, nogil=True)
+def _bin_frontal(azimuth, distance, off_axis, crop, span, n_bins):
+    sums = np.zeros(n_bins, np.float64)
+    counts = np.zeros(n_bins, np.int64)
+    mins = np.full(n_bins, np.inf)
+    bin_width = 2.0 * span / n_bins
+    for c in range(azimuth.shape[0]):
+        value = distance[c]
+        if math.isnan(value):
+            continue
+        if abs(off_axis[c]) > crop:
+            continue
+        a = azimuth[c]
+        if a < -span or a > span:
+            continue
+        k = math.floor((a + span) / bin_width)
+        if k >= n_bins:  # the left edge +span belongs to the leftmost bin
+            k = n_bins - 1
+        sums[k] += value
+        counts[k] += 1
+        if value < mins[k]:
+            mins[k] = value
+    means = np.full(n_bins, np.nan)
+    for k in range(n_bins):
+        if counts[k] > 0:
+            means[k] = sums[k] / counts[k]
+        else:
+            mins[k] = np.nan
+    return means, mins
+
+
+@njit(cache=True, nogil=True)
+def frontal_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, crop, span, n_bins):
+    """Mean and minimum column distance of each frontal bin, right to left.
+
+    Bin ``k`` covers azimuths ``[-span + k*w, -span + (k+1)*w)`` with
+    ``w = 2*span/n_bins``; the last bin also holds ``+span``. Only columns
+    within ``crop`` of their own view's yaw take part. NaN where a bin
+    holds no column with data.
+    """
+    azimuth, distance, _ = scan_columns(
+        depths, tables, params, bottom_half, min_h, max_h, max_range
+    )
+    return _bin_frontal(azimuth, distance, _off_axis(tables), crop, span, n_bins)
+
+
+@njit(cache=True, nogil=True)
+def _off_axis(tables):
+    """The columns' angles off their own view's optical axis, views concatenated.
+
+    A column's azimuth relative to its view's yaw is minus this angle, so
+    ``abs(off_axis) <= crop`` is the paper's centre crop, with no wrapping.
+    """
+    total = 0
+    for i in range(len(tables)):
+        total += tables[i].shape[1]
+    out = np.empty(total, np.float64)
+    start = 0
+    for i in range(len(tables)):
+        width = tables[i].shape[1]
+        out[start : start + width] = tables[i][0]
+        start += width
+    return out
+
+
+@njit(cache=True, nogil=True)
+def panorama_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, half_width):
+    """Mean and minimum column distance of each view, over its columns within
+    ``half_width`` of the view's yaw; NaN where none has data."""
+    _, distance, owner = scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range)
+    off_axis = _off_axis(tables)
+    n_views = params.shape[0]
+    sums = np.zeros(n_views, np.float64)
+    counts = np.zeros(n_views, np.int64)
+    mins = np.full(n_views, np.inf)
+    for c in range(distance.shape[0]):
+        value = distance[c]
+        i = owner[c]
+        if math.isnan(value) or abs(off_axis[c]) > half_width:
+            continue
+        sums[i] += value
+        counts[i] += 1
+        if value < mins[i]:
+            mins[i] = value
+    means = np.full(n_views, np.nan)
+    for i in range(n_views):
+        if counts[i] > 0:
+            means[i] = sums[i] / counts[i]
+        else:
+            mins[i] = np.nan
+    return means, mins

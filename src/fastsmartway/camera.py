@@ -1,0 +1,276 @@
+"""Camera intrinsics and views: the input of the spatial describer.
+
+Frames and units follow ``docs/conventions.md``: the camera frame is OpenCV's
+(x right, y down, z forward), the robot frame is REP-103 (x forward, y left,
+z up, origin on the floor under the robot), yaw is counter-clockwise positive
+(``yaw_deg=+30`` looks 30 degrees to the LEFT), pitch is positive DOWN.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .errors import InvalidInputError
+
+__all__ = ["Intrinsics", "View"]
+
+
+def _finite(name: str, value: Any) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite real number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InvalidInputError(f"{name}: expected a finite real number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InvalidInputError(f"{name}: expected a finite real number, got {number!r}")
+    return number
+
+
+def _positive_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+        raise InvalidInputError(f"{name}: expected a positive integer, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True, slots=True)
+class Intrinsics:
+    """Pinhole intrinsics of a depth camera, in pixels.
+
+    ``fx`` and ``fy`` are focal lengths (> 0), ``cx`` and ``cy`` the principal
+    point (pixel centres sit at integer coordinates), ``width`` and ``height``
+    the image size the intrinsics belong to.
+
+    Raises:
+        InvalidInputError: a focal length is not positive, a value is not
+            finite, or the size is not a positive integer.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy"):
+            value = _finite(f"Intrinsics.{name}", getattr(self, name))
+            if value <= 0.0:
+                raise InvalidInputError(
+                    f"Intrinsics.{name}: expected a positive focal length in pixels, got {value!r}"
+                )
+            object.__setattr__(self, name, value)
+        for name in ("cx", "cy"):
+            object.__setattr__(self, name, _finite(f"Intrinsics.{name}", getattr(self, name)))
+        for name in ("width", "height"):
+            object.__setattr__(self, name, _positive_int(f"Intrinsics.{name}", getattr(self, name)))
+
+    @classmethod
+    def from_hfov(cls, width: int, height: int, hfov_deg: float = 90.0) -> Intrinsics:
+        """Square-pixel intrinsics from a horizontal field of view in degrees.
+
+        ``fx = fy = (width / 2) / tan(hfov / 2)``, ``cx = (width - 1) / 2``,
+        ``cy = (height - 1) / 2``. VLN-CE's depth camera is
+        ``Intrinsics.from_hfov(256, 256, 90.0)``.
+
+        Raises:
+            InvalidInputError: ``hfov_deg`` is not in (0, 180) or the size is
+                not a positive integer.
+        """
+        width = _positive_int("width", width)
+        height = _positive_int("height", height)
+        hfov = _finite("hfov_deg", hfov_deg)
+        if not 0.0 < hfov < 180.0:
+            raise InvalidInputError(f"hfov_deg: expected a value in (0, 180) degrees, got {hfov!r}")
+        focal = (width / 2.0) / math.tan(math.radians(hfov) / 2.0)
+        return cls(focal, focal, (width - 1) / 2.0, (height - 1) / 2.0, width, height)
+
+
+@functools.lru_cache(maxsize=256)
+def _column_table(fx: float, cx: float, width: int, pitch_deg: float) -> npt.NDArray[np.float64]:
+    """Per-column ray geometry of one camera, float64 ``(2, width)``, read-only.
+
+    Row 0: the angle of column ``u`` off the optical axis,
+    ``atan2((u - cx) / fx, cos(pitch))`` in radians (columns right of the
+    axis are positive, so the column's azimuth is ``yaw - angle``). Row 1:
+    ``((u - cx) / fx) ** 2``. Depends only on the camera, so it is computed
+    once per camera model and shared by every view of it.
+    """
+    slope = (np.arange(width, dtype=np.float64) - cx) / fx
+    table = np.stack([np.arctan2(slope, math.cos(math.radians(pitch_deg))), slope * slope])
+    table.flags.writeable = False
+    return table
+
+
+_FLOAT_DTYPES = (np.float16, np.float32, np.float64)
+
+
+def _depth_metres(
+    depth: Any, depth_scale: float | None, intrinsics: Intrinsics | None
+) -> npt.NDArray[np.float32]:
+    """Validate a depth image and return it as read-only, C-ordered float32 metres."""
+    if not isinstance(depth, np.ndarray):
+        raise InvalidInputError(
+            f"depth: expected a 2-D numpy array of z-depth, got {type(depth).__name__}"
+        )
+    if depth.ndim != 2:
+        raise InvalidInputError(
+            f"depth: expected a 2-D array (height, width), got shape {depth.shape}"
+        )
+    if depth.shape[0] == 0 or depth.shape[1] == 0:
+        raise InvalidInputError(f"depth: expected a non-empty image, got shape {depth.shape}")
+    if intrinsics is None:
+        raise InvalidInputError("intrinsics: a view with depth needs its Intrinsics, got None")
+    expected = (intrinsics.height, intrinsics.width)
+    if depth.shape != expected:
+        raise InvalidInputError(
+            f"depth: shape {depth.shape} does not match the intrinsics' (height, width) {expected}"
+        )
+    if depth.dtype == np.uint16:
+        if depth_scale is None:
+            raise InvalidInputError(
+                "depth_scale: uint16 depth needs an explicit scale to metres "
+                "(0.001 for millimetres), got None"
+            )
+    elif depth.dtype.type not in _FLOAT_DTYPES:
+        raise InvalidInputError(
+            f"depth: expected float16/float32/float64 metres, or uint16 with depth_scale, "
+            f"got dtype {depth.dtype}"
+        )
+    if depth_scale is not None:
+        scale = _finite("depth_scale", depth_scale)
+        if scale <= 0.0:
+            raise InvalidInputError(
+                f"depth_scale: expected a positive factor to metres, got {scale!r}"
+            )
+        metres = np.multiply(depth, scale, dtype=np.float32)
+    elif depth.dtype == np.float32 and depth.flags.c_contiguous:
+        metres = depth.view()  # no copy; the view is made read-only below
+    else:
+        metres = np.ascontiguousarray(depth, dtype=np.float32)
+    metres.flags.writeable = False
+    return metres
+
+
+def _rgb_image(rgb: Any) -> npt.NDArray[np.uint8] | bytes | None:
+    if rgb is None:
+        return None
+    if isinstance(rgb, (bytes, bytearray, memoryview)):
+        data = bytes(rgb)
+        if not data.startswith(b"\xff\xd8"):
+            raise InvalidInputError(
+                "rgb: expected JPEG bytes (starting with FF D8) or an (H, W, 3) uint8 array, "
+                f"got {len(data)} bytes starting with {data[:4]!r}"
+            )
+        return data
+    if not isinstance(rgb, np.ndarray):
+        raise InvalidInputError(
+            f"rgb: expected an (H, W, 3) uint8 array or JPEG bytes, got {type(rgb).__name__}"
+        )
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise InvalidInputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise InvalidInputError(f"rgb: expected dtype uint8, got {rgb.dtype}")
+    image: npt.NDArray[np.uint8] = rgb.view()
+    image.flags.writeable = False
+    return image
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class View:
+    """One camera image set and its pose relative to the robot.
+
+    Args:
+        depth: z-depth along the optical axis, shape ``(H, W)`` matching the
+            intrinsics; float metres, or uint16 together with ``depth_scale``.
+            0, negative and NaN pixels are invalid (no information); +inf or
+            values beyond the describer's ``max_range_m`` mean "nothing
+            within range". Stored as a read-only C-ordered float32 array in
+            metres (the caller's array is never modified, and is not copied
+            when it already is C-ordered float32 without a scale).
+        intrinsics: the depth camera's :class:`Intrinsics`; required with depth.
+        yaw_deg: heading of the optical axis relative to the robot, degrees,
+            counter-clockwise positive (+30 is 30 degrees to the left).
+            Taken modulo 360 when compared.
+        height_m: height of the optical centre above the floor, metres.
+        pitch_deg: tilt of the camera, degrees, positive DOWN, in (-90, 90).
+        rgb: the matching colour image, ``(H', W', 3)`` uint8 (its size may
+            differ from the depth's) or already-encoded JPEG bytes.
+        depth_scale: factor from stored depth values to metres (0.001 for
+            millimetres); required for uint16 depth, optional for float.
+            Applied at construction, after which ``depth`` holds metres and
+            ``depth_scale`` is None (so ``dataclasses.replace`` is safe).
+
+    Raises:
+        InvalidInputError: on any argument that does not meet the above.
+    """
+
+    depth: npt.NDArray[np.float32] | None = None
+    intrinsics: Intrinsics | None = None
+    yaw_deg: float = 0.0
+    height_m: float = 1.25
+    pitch_deg: float = 0.0
+    rgb: npt.NDArray[np.uint8] | bytes | None = None
+    depth_scale: float | None = None
+    _params: tuple[float, ...] = field(init=False, repr=False, compare=False, default=())
+    _table: npt.NDArray[np.float64] | None = field(
+        init=False, repr=False, compare=False, default=None
+    )
+
+    def __post_init__(self) -> None:
+        if self.intrinsics is not None and not isinstance(self.intrinsics, Intrinsics):
+            raise InvalidInputError(
+                f"intrinsics: expected an Intrinsics, got {type(self.intrinsics).__name__}"
+            )
+        yaw = _finite("yaw_deg", self.yaw_deg)
+        height = _finite("height_m", self.height_m)
+        pitch = _finite("pitch_deg", self.pitch_deg)
+        if not -90.0 < pitch < 90.0:
+            raise InvalidInputError(
+                f"pitch_deg: expected a tilt in (-90, 90) degrees, got {pitch!r}"
+            )
+        object.__setattr__(self, "yaw_deg", yaw)
+        object.__setattr__(self, "height_m", height)
+        object.__setattr__(self, "pitch_deg", pitch)
+        if self.depth is None and self.rgb is None:
+            raise InvalidInputError("View: expected depth, rgb or both, got neither")
+        if self.depth is not None:
+            object.__setattr__(
+                self, "depth", _depth_metres(self.depth, self.depth_scale, self.intrinsics)
+            )
+            k = self.intrinsics
+            assert k is not None
+            rows = (
+                k.fx,
+                k.fy,
+                k.cx,
+                k.cy,
+                height,
+                math.radians(pitch),
+                math.radians(yaw),
+            )
+            object.__setattr__(self, "_params", rows)
+            object.__setattr__(self, "_table", _column_table(k.fx, k.cx, k.width, pitch))
+            # depth now holds metres: a replace() must not scale it twice
+            object.__setattr__(self, "depth_scale", None)
+        elif self.depth_scale is not None:
+            raise InvalidInputError("depth_scale: given without depth")
+        object.__setattr__(self, "rgb", _rgb_image(self.rgb))
+
+    def __repr__(self) -> str:
+        depth = "None" if self.depth is None else f"array{self.depth.shape}"
+        if self.rgb is None:
+            rgb = "None"
+        elif isinstance(self.rgb, bytes):
+            rgb = f"jpeg[{len(self.rgb)} bytes]"
+        else:
+            rgb = f"array{self.rgb.shape}"
+        return (
+            f"View(depth={depth}, intrinsics={self.intrinsics!r}, yaw_deg={self.yaw_deg!r}, "
+            f"height_m={self.height_m!r}, pitch_deg={self.pitch_deg!r}, rgb={rgb})"
+        )

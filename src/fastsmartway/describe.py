@@ -1,0 +1,471 @@
+"""The spatial describer: depth views in, Fast-SmartWay's spatial sentences out.
+
+Pipeline (all pure): depth -> point cloud -> per-column nearest obstacle ->
+5 frontal bins or one value per panorama view -> thresholded sentences. The
+pixel work is one numba kernel call per request (``_kernels``); this module
+validates, bins the labels and words the result. Frames and units are those
+of ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from . import _kernels
+from .camera import Intrinsics, View
+from .errors import InvalidInputError
+
+__all__ = [
+    "ColumnScan",
+    "DescriberConfig",
+    "Direction",
+    "SpatialDescription",
+    "Status",
+    "column_distances",
+    "describe_frontal",
+    "describe_panorama",
+    "direction_label",
+    "spatial_sentence",
+    "warmup",
+]
+
+Status = Literal["very_close", "obstacle", "clear", "no_data"]
+
+
+@dataclass(frozen=True, slots=True)
+class DescriberConfig:
+    """Settings of the spatial describer (defaults from the paper and VLN-CE).
+
+    Attributes:
+        close_m: below this a direction reads "very close obstacle".
+        mid_m: from ``close_m`` up to this, "obstacle appears at d meters";
+            from here on, "path is clear".
+        min_obstacle_height_m: points lower than this above the floor are floor.
+        max_obstacle_height_m: points higher than this are overhead.
+        max_range_m: depth beyond this (or +inf) is "nothing within range";
+            distances are clipped to it.
+        bottom_half: use only the rows ``v >= H // 2`` (as the paper does).
+        frontal_span_deg: the frontal description covers
+            ``[-span, +span]`` degrees around the robot's heading.
+        frontal_bins: number of equal bins over that span.
+        frontal_crop_deg: each frontal view contributes only the columns
+            within this many degrees of its own yaw (the paper's centre crop).
+        panorama_half_width_deg: each panorama view is summarised over its
+            columns within this many degrees of its yaw.
+        decimals: digits printed after the point in the sentences.
+
+    Raises:
+        InvalidInputError: on a value outside its meaningful range.
+    """
+
+    close_m: float = 0.5
+    mid_m: float = 4.0
+    min_obstacle_height_m: float = 0.15
+    max_obstacle_height_m: float = 1.5
+    max_range_m: float = 10.0
+    bottom_half: bool = True
+    frontal_span_deg: float = 60.0
+    frontal_bins: int = 5
+    frontal_crop_deg: float = 30.0
+    panorama_half_width_deg: float = 22.5
+    decimals: int = 1
+    _scan_args: tuple[bool, float, float, float] = field(
+        init=False, repr=False, compare=False, default=(True, 0.0, 0.0, 0.0)
+    )
+    _number_format: str = field(init=False, repr=False, compare=False, default=".1f")
+
+    def __post_init__(self) -> None:
+        floats = (
+            "close_m", "mid_m", "min_obstacle_height_m", "max_obstacle_height_m",
+            "max_range_m", "frontal_span_deg", "frontal_crop_deg", "panorama_half_width_deg",
+        )  # fmt: skip
+        for name in floats:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InvalidInputError(f"DescriberConfig.{name}: expected a number, got {value!r}")
+            if not math.isfinite(value):
+                raise InvalidInputError(
+                    f"DescriberConfig.{name}: expected a finite number, got {value!r}"
+                )
+            object.__setattr__(self, name, float(value))
+        checks = (
+            (self.close_m >= 0.0, "close_m", "a distance >= 0"),
+            (self.mid_m > self.close_m, "mid_m", f"a distance > close_m ({self.close_m})"),
+            (self.max_range_m > 0.0, "max_range_m", "a range > 0"),
+            (
+                self.max_obstacle_height_m > self.min_obstacle_height_m,
+                "max_obstacle_height_m",
+                f"a height > min_obstacle_height_m ({self.min_obstacle_height_m})",
+            ),
+            (0.0 < self.frontal_span_deg <= 180.0, "frontal_span_deg", "an angle in (0, 180]"),
+            (0.0 < self.frontal_crop_deg <= 180.0, "frontal_crop_deg", "an angle in (0, 180]"),
+            (
+                0.0 < self.panorama_half_width_deg <= 180.0,
+                "panorama_half_width_deg",
+                "an angle in (0, 180]",
+            ),
+        )
+        for ok, name, expected in checks:
+            if not ok:
+                raise InvalidInputError(
+                    f"DescriberConfig.{name}: expected {expected}, got {getattr(self, name)!r}"
+                )
+        for name, low in (("frontal_bins", 1), ("decimals", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InvalidInputError(
+                    f"DescriberConfig.{name}: expected an integer >= {low}, got {value!r}"
+                )
+        if not isinstance(self.bottom_half, bool):
+            raise InvalidInputError(
+                f"DescriberConfig.bottom_half: expected a bool, got {self.bottom_half!r}"
+            )
+        scan = (
+            self.bottom_half,
+            self.min_obstacle_height_m,
+            self.max_obstacle_height_m,
+            self.max_range_m,
+        )
+        object.__setattr__(self, "_scan_args", scan)
+        object.__setattr__(self, "_number_format", f".{self.decimals}f")
+
+
+class Direction(NamedTuple):
+    """One described direction.
+
+    Attributes:
+        yaw_deg: the direction relative to the robot's heading, degrees in
+            (-180, 180], counter-clockwise positive (+30 is left).
+        label: the words for it ("turn left 30 degrees", "go forward", ...).
+        distance_m: the mean nearest-obstacle distance over the direction's
+            columns, metres; None when no column had data.
+        min_distance_m: the smallest of those column distances (the
+            clearance a safety check should use); None when no data.
+        azimuth_range_deg: ``(low, high)`` azimuths the value was taken over.
+        status: ``"very_close"``, ``"obstacle"``, ``"clear"`` or ``"no_data"``,
+            decided on the distance as printed (rounded to ``decimals``).
+        sentence: the sentence for the prompt.
+    """
+
+    yaw_deg: float
+    label: str
+    distance_m: float | None
+    min_distance_m: float | None
+    azimuth_range_deg: tuple[float, float]
+    status: Status
+    sentence: str
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class SpatialDescription:
+    """An immutable spatial description: directions in output order.
+
+    Two descriptions compare equal (and hash equal) when their sentences
+    are equal, which is what the agent's anti-stuck rule compares.
+    """
+
+    kind: Literal["frontal", "panorama"]
+    directions: tuple[Direction, ...]
+
+    @property
+    def sentences(self) -> tuple[str, ...]:
+        """The sentences, in output order."""
+        return tuple(d.sentence for d in self.directions)
+
+    @property
+    def text(self) -> str:
+        """The sentences joined one per line."""
+        return "\n".join(d.sentence for d in self.directions)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SpatialDescription):
+            return NotImplemented
+        return self.sentences == other.sentences
+
+    def __hash__(self) -> int:
+        return hash(self.sentences)
+
+    def __len__(self) -> int:
+        return len(self.directions)
+
+
+_DEFAULT_CONFIG = DescriberConfig()
+
+
+@dataclass(frozen=True, slots=True)
+class ColumnScan:
+    """Per-column nearest obstacle of one view.
+
+    Attributes:
+        azimuth_deg: float64 ``(W,)``, the azimuth each column looks along,
+            degrees in (-180, 180] in the robot frame (CCW positive).
+        distance_m: float64 ``(W,)``, nearest obstacle ground-plane distance
+            in metres, ``max_range_m`` where the column saw only free space,
+            NaN where it had no valid pixel.
+    """
+
+    azimuth_deg: npt.NDArray[np.float64]
+    distance_m: npt.NDArray[np.float64]
+
+
+def _format_angle(angle_deg: float) -> str:
+    rounded = round(angle_deg, 1)
+    return str(int(rounded)) if rounded.is_integer() else f"{rounded:.1f}"
+
+
+def _wrap_deg(angle_deg: float) -> float:
+    """``angle_deg`` moved into (-180, 180]."""
+    return angle_deg - 360.0 * math.ceil((angle_deg - 180.0) / 360.0)
+
+
+@functools.lru_cache(maxsize=1024)
+def direction_label(yaw_deg: float) -> str:
+    """The words for turning to ``yaw_deg`` (CCW positive): "go forward",
+    "turn left 30 degrees", "turn around", "turn right 90 degrees"."""
+    yaw = yaw_deg % 360.0
+    if round(yaw, 1) in (0.0, 360.0):
+        return "go forward"
+    if round(yaw, 1) == 180.0:
+        return "turn around"
+    if yaw < 180.0:
+        return f"turn {'left'} {_format_angle(yaw)} degrees"
+    return f"turn right {_format_angle(360.0 - yaw)} degrees"
+
+
+def spatial_sentence(
+    label: str, distance_m: float | None, config: DescriberConfig | None = None
+) -> tuple[Status, str]:
+    """The status and sentence for one direction (SPEC.md section 2.4).
+
+    The distance is printed with ``config.decimals`` digits and the status is
+    decided on the printed number, so a sentence never contradicts itself
+    (3.96 m prints as 4.0 and therefore reads "path is clear"). None or NaN
+    means no data.
+
+    >>> spatial_sentence("go forward", 2.34)
+    ('obstacle', 'If you go forward, obstacle appears at 2.3 meters.')
+    """
+    if config is None:
+        config = _DEFAULT_CONFIG
+    elif config.__class__ is not DescriberConfig:
+        _check_config(config)
+    if distance_m is None or math.isnan(distance_m):
+        return "no_data", f"If you {label}, no depth data is available."
+    printed = format(distance_m, config._number_format)
+    shown = float(printed)
+    if shown < config.close_m:
+        return "very_close", f"If you {label}, there is a very close obstacle."
+    if shown < config.mid_m:
+        return "obstacle", f"If you {label}, obstacle appears at {printed} meters."
+    return "clear", f"If you {label}, path is clear for moving forward in {printed} meters."
+
+
+def _direction(
+    yaw_deg: float,
+    label: str,
+    mean: float,
+    minimum: float,
+    azimuth_range: tuple[float, float],
+    config: DescriberConfig,
+) -> Direction:
+    if mean != mean:  # NaN: no column had data
+        status, sentence = spatial_sentence(label, None, config)
+        return Direction(yaw_deg, label, None, None, azimuth_range, status, sentence)
+    status, sentence = spatial_sentence(label, mean, config)
+    return Direction(yaw_deg, label, mean, minimum, azimuth_range, status, sentence)
+
+
+def _check_config(config: Any) -> DescriberConfig:
+    if not isinstance(config, DescriberConfig):
+        raise InvalidInputError(f"config: expected a DescriberConfig, got {type(config).__name__}")
+    return config
+
+
+_KernelInput = tuple[
+    tuple[npt.NDArray[np.float32], ...],
+    tuple[npt.NDArray[np.float64], ...],
+    npt.NDArray[np.float64],
+]
+
+
+def _kernel_input(views: Any, argument: str) -> _KernelInput:
+    """The depth tuple and parameter rows of ``views``, validated."""
+    if isinstance(views, View):
+        raise InvalidInputError(f"{argument}: expected a sequence of View, got a single View")
+    if not isinstance(views, (list, tuple, Sequence)) or len(views) == 0:
+        raise InvalidInputError(
+            f"{argument}: expected a non-empty sequence of View, got {views!r:.80}"
+        )
+    depths = []
+    tables = []
+    rows = []
+    for index, view in enumerate(views):
+        if not isinstance(view, View):
+            raise InvalidInputError(
+                f"{argument}[{index}]: expected a View, got {type(view).__name__}"
+            )
+        if view.depth is None:
+            raise InvalidInputError(
+                f"{argument}[{index}]: the describer needs depth, but this View has none"
+            )
+        assert view._table is not None  # set with depth
+        depths.append(view.depth)
+        tables.append(view._table)
+        rows.append(view._params)
+    return tuple(depths), tuple(tables), np.array(rows, dtype=np.float64)
+
+
+def column_distances(view: View, config: DescriberConfig | None = None) -> ColumnScan:
+    """The nearest obstacle along each image column of one depth view.
+
+    A column's value is the minimum ground-plane distance (robot frame,
+    metres) over its obstacle points: valid pixels in the rows used whose
+    height above the floor lies in ``[min_obstacle_height_m,
+    max_obstacle_height_m]``. Columns with valid pixels but no obstacle read
+    ``max_range_m``; columns with no valid pixel read NaN. Clipped to
+    ``max_range_m``.
+
+    Raises:
+        InvalidInputError: ``view`` is not a View with depth, or ``config``
+            is not a DescriberConfig.
+    """
+    config = _DEFAULT_CONFIG if config is None else _check_config(config)
+    azimuth, distance, _ = _kernels.scan_columns(*_kernel_input([view], "view"), *config._scan_args)
+    azimuth_deg = np.degrees(azimuth)
+    azimuth_deg.flags.writeable = False
+    distance.flags.writeable = False
+    return ColumnScan(azimuth_deg, distance)
+
+
+_FRONTAL_CACHE: dict[tuple[float, int], tuple[tuple[float, str, tuple[float, float]], ...]] = {}
+
+
+def _frontal_layout(
+    span_deg: float, n_bins: int
+) -> tuple[tuple[float, str, tuple[float, float]], ...]:
+    """Yaw, label and azimuth range of each frontal bin, left to right."""
+    key = (span_deg, n_bins)
+    layout = _FRONTAL_CACHE.get(key)
+    if layout is None:
+        width = 2.0 * span_deg / n_bins
+        items = []
+        for k in reversed(range(n_bins)):
+            low = -span_deg + k * width
+            if n_bins == 5 and span_deg == 60.0:
+                yaw = (-60.0, -30.0, 0.0, 30.0, 60.0)[k]  # the paper's five named turns
+            else:
+                yaw = low + width / 2.0
+            items.append((yaw, direction_label(yaw), (low, low + width)))
+        layout = tuple(items)
+        _FRONTAL_CACHE[key] = layout
+    return layout
+
+
+def describe_frontal(
+    views: Sequence[View], config: DescriberConfig | None = None
+) -> SpatialDescription:
+    """Describe the frontal half-plane from a few depth views (the paper's L, F, R).
+
+    Each view contributes its columns within ``frontal_crop_deg`` of its own
+    yaw; the columns of all views are pooled by azimuth, and the span
+    ``[-frontal_span_deg, +frontal_span_deg]`` is cut into ``frontal_bins``
+    equal bins (half-open ``[low, high)``, the leftmost also closed at
+    ``+span``). A bin's distance is the mean of its column values with data.
+    With the defaults the five directions are, left to right, "turn left 60
+    degrees", "turn left 30 degrees", "go forward", "turn right 30 degrees",
+    "turn right 60 degrees".
+
+    Args:
+        views: the views, usually yaws +30, 0 and -30 degrees; each needs depth.
+        config: describer settings; ``DescriberConfig()`` when None.
+
+    Returns:
+        A :class:`SpatialDescription` with ``frontal_bins`` directions.
+
+    Raises:
+        InvalidInputError: ``views`` is empty, holds a non-View or a View
+            without depth, or ``config`` is not a DescriberConfig.
+    """
+    config = _DEFAULT_CONFIG if config is None else _check_config(config)
+    means, mins = _kernels.frontal_bins(
+        *_kernel_input(views, "views"),
+        *config._scan_args,
+        math.radians(config.frontal_crop_deg),
+        math.radians(config.frontal_span_deg),
+        config.frontal_bins,
+    )
+    layout = _frontal_layout(config.frontal_span_deg, config.frontal_bins)
+    # kernel bins run right to left, the description left to right
+    mean_list = means.tolist()[::-1]
+    min_list = mins.tolist()[::-1]
+    directions = tuple(
+        _direction(yaw, label, mean_list[j], min_list[j], span, config)
+        for j, (yaw, label, span) in enumerate(layout)
+    )
+    return SpatialDescription("frontal", directions)
+
+
+def describe_panorama(
+    views: Sequence[View], config: DescriberConfig | None = None
+) -> SpatialDescription:
+    """Describe each view of a panorama in one sentence (12 views in the paper).
+
+    View ``i`` is summarised by the mean of its column values with data whose
+    azimuth lies within ``panorama_half_width_deg`` of its yaw. Its label
+    follows the yaw taken modulo 360: 0 "go forward", (0, 180) "turn left
+    {yaw} degrees", 180 "turn around", otherwise "turn right {360 - yaw}
+    degrees". Any number of views is accepted; the output keeps view order.
+
+    Raises:
+        InvalidInputError: ``views`` is empty, holds a non-View or a View
+            without depth, or ``config`` is not a DescriberConfig.
+    """
+    config = _DEFAULT_CONFIG if config is None else _check_config(config)
+    half = config.panorama_half_width_deg
+    means, mins = _kernels.panorama_bins(
+        *_kernel_input(views, "views"), *config._scan_args, math.radians(half)
+    )
+    mean_list = means.tolist()
+    min_list = mins.tolist()
+    directions = []
+    for i, view in enumerate(views):
+        yaw = _wrap_deg(view.yaw_deg)
+        directions.append(
+            _direction(
+                yaw,
+                direction_label(yaw),
+                mean_list[i],
+                min_list[i],
+                (yaw - half, yaw + half),
+                config,
+            )
+        )
+    return SpatialDescription("panorama", tuple(directions))
+
+
+def warmup(config: DescriberConfig | None = None) -> None:
+    """Compile the describer's kernels, or load them from numba's disk cache.
+
+    Call it once at start-up so the first real request is fast. It compiles
+    the shapes used by Fast-SmartWay: one view (``column_distances``), three
+    frontal views and a 12-view panorama; other view counts compile on
+    first use (and are cached on disk after that).
+    """
+    config = _DEFAULT_CONFIG if config is None else _check_config(config)
+    intrinsics = Intrinsics.from_hfov(4, 4, 90.0)
+    depth = np.ones((4, 4), np.float32)
+    column_distances(View(depth=depth, intrinsics=intrinsics), config)
+    describe_frontal(
+        [View(depth=depth, intrinsics=intrinsics, yaw_deg=yaw) for yaw in (30.0, 0.0, -30.0)],
+        config,
+    )
+    describe_panorama(
+        [View(depth=depth, intrinsics=intrinsics, yaw_deg=30.0 * i) for i in range(12)], config
+    )
