@@ -41,6 +41,7 @@ def typing(session: nox.Session) -> None:
 
 @nox.session
 def bench(session: nox.Session) -> None:
-    """Microbenchmarks of the describer (medians and ratios, one run); prints a Markdown table."""
+    """Microbenchmarks of the describer, rendering and parsing (medians, ratios); Markdown tables."""
     session.install(".")
     session.run("python", "benchmarks/bench_describe.py", *session.posargs)
+    session.run("python", "benchmarks/bench_prompts.py", *session.posargs)

@@ -10,19 +10,44 @@ from importlib import resources
 import fastsmartway
 
 PUBLIC = [
+    "ACTION_OPTIONS",
     "ColumnScan",
+    "DecisionParseError",
     "DescriberConfig",
     "Direction",
+    "DisambiguationContext",
+    "DisambiguationDecision",
     "FastSmartWayError",
+    "ImagePart",
+    "InitialContext",
+    "InitialDecision",
     "Intrinsics",
     "InvalidInputError",
+    "Message",
+    "Observation",
+    "Prompt",
+    "PromptLibrary",
     "SpatialDescription",
+    "StepContext",
+    "StepDecision",
+    "Subgoal",
+    "TaggingContext",
+    "TemplateError",
+    "TextPart",
+    "UpdatedHistory",
     "View",
     "column_distances",
     "describe_frontal",
     "describe_panorama",
     "direction_label",
+    "disambiguation_schema",
+    "initial_schema",
+    "parse_disambiguation",
+    "parse_initial",
+    "parse_step",
+    "reask",
     "spatial_sentence",
+    "step_schema",
     "warmup",
 ]
 
@@ -55,11 +80,32 @@ def test_import_compiles_nothing():
     assert _run(code).split() == ["0", "True"]
 
 
+def test_import_is_light_and_lazy():
+    """A bare import loads neither jinja2 nor pydantic; the first prompt name loads them."""
+    code = (
+        "import sys, fastsmartway\n"
+        "print('jinja2' in sys.modules, 'pydantic' in sys.modules)\n"
+        "fastsmartway.PromptLibrary\n"
+        "print('jinja2' in sys.modules, 'pydantic' in sys.modules)\n"
+    )
+    assert _run(code).splitlines() == ["False False", "True True"]
+
+
+def test_unknown_attribute_is_an_attribute_error():
+    """A misspelt name fails like any module attribute."""
+    import pytest
+
+    with pytest.raises(AttributeError, match="describe_frontall"):
+        fastsmartway.describe_frontall  # noqa: B018
+
+
 def test_installed_package_ships_prompts_and_py_typed():
     """The package under test is the built one: prompts/ is inside it as package data, with py.typed."""
     package = resources.files("fastsmartway")
     assert package.joinpath("prompts").is_dir()
     assert package.joinpath("py.typed").is_file()
+    for name in ("task.j2", "initial.j2", "step.j2", "disambiguation.j2", "tagging.j2", "reask.j2"):
+        assert package.joinpath("prompts", name).is_file(), name
 
 
 def test_version_is_known():

@@ -3,7 +3,9 @@
 ::
 
     FastSmartWayError
-    └── InvalidInputError (also ValueError)   bad arguments: arrays, poses, configuration
+    ├── InvalidInputError (also ValueError)   bad arguments: arrays, poses, configuration
+    ├── TemplateError                         a prompt template is missing or fails to render
+    └── DecisionParseError                    an MLLM reply is not a valid decision
 
 Every exception the package raises on purpose derives from
 :class:`FastSmartWayError`, so a robot stack can catch the package's errors in
@@ -13,7 +15,9 @@ came.
 
 from __future__ import annotations
 
-__all__ = ["FastSmartWayError", "InvalidInputError"]
+from collections.abc import Sequence
+
+__all__ = ["DecisionParseError", "FastSmartWayError", "InvalidInputError", "TemplateError"]
 
 
 class FastSmartWayError(Exception):
@@ -25,3 +29,31 @@ class InvalidInputError(FastSmartWayError, ValueError):
 
     The message names the argument, what was expected and what was received.
     """
+
+
+class TemplateError(FastSmartWayError):
+    """A prompt template is missing, malformed, or references an undefined variable.
+
+    Attributes:
+        template: the template's name (``"step.j2"``, ...).
+    """
+
+    def __init__(self, template: str, message: str) -> None:
+        super().__init__(f"template {template!r}: {message}")
+        self.template = template
+
+
+class DecisionParseError(FastSmartWayError):
+    """An MLLM reply could not be turned into a decision.
+
+    Attributes:
+        raw: the reply text exactly as received.
+        problems: one human-readable line per violation, naming the JSON key
+            (these are what a re-ask feeds back to the model).
+    """
+
+    def __init__(self, raw: str, problems: Sequence[str]) -> None:
+        self.raw = raw
+        self.problems = tuple(problems)
+        listed = "; ".join(self.problems) if self.problems else "unknown problem"
+        super().__init__(f"the reply is not a valid decision: {listed}")

@@ -1,0 +1,551 @@
+"""The MLLM's replies as strict, frozen pydantic models, their parsers and JSON Schemas.
+
+JSON keys are exactly those of SPEC.md section 5 (``"Selected Image"``, ...);
+Python attributes are snake_case. What was shown to the model (the number of
+images, the offered options, whether FPBR and Disambiguation are on) is an
+argument of the parser, never global state.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal, TypeVar
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from .errors import DecisionParseError
+
+__all__ = [
+    "MAX_SAFE_DISTANCE_M",
+    "DisambiguationDecision",
+    "InitialDecision",
+    "StepDecision",
+    "Subgoal",
+    "SubgoalStatus",
+    "UpdatedHistory",
+    "disambiguation_schema",
+    "extract_json_object",
+    "initial_schema",
+    "parse_disambiguation",
+    "parse_initial",
+    "parse_step",
+    "step_schema",
+]
+
+SubgoalStatus = Literal["Completed", "In Progress", "Not Started"]
+STATUSES: tuple[str, ...] = ("Completed", "In Progress", "Not Started")
+OPTIONS = "ABCDE"
+MAX_SAFE_DISTANCE_M = 50.0
+"""Safe Distances above this (metres) are treated as absurd and rejected."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        strict=True,
+        populate_by_name=True,
+        serialize_by_alias=True,
+    )
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """The decision as JSON-ready data with the exact SPEC.md keys."""
+        return self.model_dump(by_alias=True, mode="json")
+
+
+def _non_empty(value: str, key: str) -> str:
+    if not value.strip():
+        raise ValueError(f"{key} must not be empty")
+    return value
+
+
+class Subgoal(_Strict):
+    """One part of the instruction and how far it is done."""
+
+    subgoal: str = Field(alias="Subgoal")
+    status: SubgoalStatus = Field(alias="Status")
+
+    @field_validator("subgoal")
+    @classmethod
+    def _subgoal_text(cls, value: str) -> str:
+        return _non_empty(value, "Subgoal")
+
+
+class UpdatedHistory(_Strict):
+    """The carried history: a trajectory summary and the instruction's progress."""
+
+    trajectory_summary: str = Field(alias="Trajectory Summary")
+    instruction_progress: tuple[Subgoal, ...] = Field(alias="Instruction Progress")
+
+    @field_validator("instruction_progress")
+    @classmethod
+    def _progress(cls, value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
+        return _at_least_one(value)
+
+
+def _at_least_one(value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
+    if not value:
+        raise ValueError("must list at least one subgoal")
+    return value
+
+
+def _safe_distance(value: float) -> float:
+    if not math.isfinite(value) or value < 0.0:
+        raise ValueError(f"must be a finite distance >= 0 metres, got {value!r}")
+    if value > MAX_SAFE_DISTANCE_M:
+        raise ValueError(f"must be at most {MAX_SAFE_DISTANCE_M:g} metres, got {value!r}")
+    return value
+
+
+def _selected(value: int, info: ValidationInfo, default: int) -> int:
+    n_images = (info.context or {}).get("n_images", default)
+    if not 1 <= value <= n_images:
+        raise ValueError(f"must be an image number from 1 to {n_images}, got {value}")
+    return value
+
+
+class InitialDecision(_Strict):
+    """The reply at the first step (12-view panorama)."""
+
+    thought: str = Field(alias="Thought")
+    selected_image: int = Field(alias="Selected Image")
+    safe_distance: float = Field(alias="Safe Distance")
+    trajectory_summary: str = Field(alias="Trajectory Summary")
+    instruction_progress: tuple[Subgoal, ...] = Field(alias="Instruction Progress")
+
+    @field_validator("instruction_progress")
+    @classmethod
+    def _progress(cls, value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
+        return _at_least_one(value)
+
+    @field_validator("thought")
+    @classmethod
+    def _thought(cls, value: str) -> str:
+        return _non_empty(value, "Thought")
+
+    @field_validator("selected_image")
+    @classmethod
+    def _image(cls, value: int, info: ValidationInfo) -> int:
+        return _selected(value, info, 12)
+
+    @field_validator("safe_distance")
+    @classmethod
+    def _distance(cls, value: float) -> float:
+        return _safe_distance(value)
+
+
+class StepDecision(_Strict):
+    """The reply at a frontal step.
+
+    ``prediction`` is None exactly when FPBR is off, ``confuse`` is None
+    exactly when Disambiguation is off (the keys are then absent from the JSON).
+    """
+
+    thought: str = Field(alias="Thought")
+    prediction: str | None = Field(default=None, alias="Prediction")
+    selected_image: int = Field(alias="Selected Image")
+    action_option: Literal["A", "B", "C", "D", "E"] = Field(alias="Action Option")
+    degree: int | None = Field(alias="Degree")
+    safe_distance: float = Field(alias="Safe Distance")
+    confuse: bool | None = Field(default=None, alias="Confuse")
+    updated_history: UpdatedHistory = Field(alias="Updated History")
+
+    @field_validator("thought")
+    @classmethod
+    def _thought(cls, value: str) -> str:
+        return _non_empty(value, "Thought")
+
+    @field_validator("selected_image")
+    @classmethod
+    def _image(cls, value: int, info: ValidationInfo) -> int:
+        return _selected(value, info, 3)
+
+    @field_validator("safe_distance")
+    @classmethod
+    def _distance(cls, value: float) -> float:
+        return _safe_distance(value)
+
+    @field_validator("action_option")
+    @classmethod
+    def _offered(cls, value: str, info: ValidationInfo) -> str:
+        options = (info.context or {}).get("options", OPTIONS)
+        if value not in options:
+            raise ValueError(f"{value!r} was not offered; choose one of {', '.join(options)}")
+        return value
+
+    @field_validator("degree")
+    @classmethod
+    def _degree_range(cls, value: int | None) -> int | None:
+        if value is not None and not 0 < value <= 180:
+            raise ValueError(f"must be a whole number of degrees in (0, 180], got {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _consistent(self, info: ValidationInfo) -> StepDecision:
+        context = info.context or {}
+        problems = []
+        if self.action_option in ("B", "C") and self.degree is None:
+            problems.append(
+                f"Degree: option {self.action_option} needs a Degree in (0, 180], got null"
+            )
+        if self.action_option not in ("B", "C") and self.degree is not None:
+            problems.append(
+                f"Degree: must be null for option {self.action_option}, got {self.degree}"
+            )
+        if context.get("fpbr", True):
+            if self.prediction is None:
+                problems.append("Prediction: missing (what you expect to see after this action)")
+            elif not self.prediction.strip():
+                problems.append("Prediction: must not be empty")
+        elif self.prediction is not None:
+            problems.append("Prediction: not expected (future prediction is off)")
+        if context.get("disambiguation", True):
+            if self.confuse is None:
+                problems.append("Confuse: missing (true or false)")
+        elif self.confuse is not None:
+            problems.append("Confuse: not expected (disambiguation is off)")
+        if problems:
+            raise ValueError("\n".join(problems))
+        return self
+
+    def to_json_dict(self) -> dict[str, Any]:
+        data = super().to_json_dict()
+        for key, value in (("Prediction", self.prediction), ("Confuse", self.confuse)):
+            if value is None:
+                del data[key]
+        return data
+
+
+class DisambiguationDecision(_Strict):
+    """The reply after a Disambiguation panorama."""
+
+    thought: str = Field(alias="Thought")
+    selected_image: int = Field(alias="Selected Image")
+    safe_distance: float = Field(alias="Safe Distance")
+    updated_history: UpdatedHistory = Field(alias="Updated History")
+
+    @field_validator("thought")
+    @classmethod
+    def _thought(cls, value: str) -> str:
+        return _non_empty(value, "Thought")
+
+    @field_validator("selected_image")
+    @classmethod
+    def _image(cls, value: int, info: ValidationInfo) -> int:
+        return _selected(value, info, 12)
+
+    @field_validator("safe_distance")
+    @classmethod
+    def _distance(cls, value: float) -> float:
+        return _safe_distance(value)
+
+
+# ----------------------------------------------------------------------------- extraction
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKeyError(key)
+        out[key] = value
+    return out
+
+
+class _DuplicateKeyError(ValueError):
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.key = key
+
+
+def _reject_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _closing(text: str, start: int) -> int | None:
+    """Index of the brace that closes the one opened at ``start``; None if the text ends first."""
+    depth = 0
+    in_string = False
+    escaped = False
+    for index in range(start, len(text)):
+        char = text[index]
+        if in_string:
+            if escaped:
+                escaped = False
+            elif char == "\\":
+                escaped = True
+            elif char == '"':
+                in_string = False
+        elif char == '"':
+            in_string = True
+        elif char in "{[":
+            depth += 1
+        elif char in "}]":
+            depth -= 1
+            if depth == 0:
+                return index
+    return None
+
+
+def _malformed(text: str, start: int, message: str, pos: int) -> str:
+    if _closing(text, start) is None:
+        return (
+            f"reply: the JSON object starting at character {start} is cut off: "
+            "the reply ends before the object is closed"
+        )
+    return f"reply: the JSON object starting at character {start} is malformed: {message} (character {pos})"
+
+
+def extract_json_object(text: str) -> dict[str, Any]:
+    """The one JSON object in ``text``, which may carry prose or a ```json fence around it.
+
+    Raises:
+        DecisionParseError: no complete object, more than one, a duplicated
+            key, NaN/Infinity, or an object nested in malformed JSON.
+    """
+    if not isinstance(text, str):
+        raise DecisionParseError(repr(text), [f"reply: expected text, got {type(text).__name__}"])
+    decoder = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
+    found: list[tuple[int, dict[str, Any]]] = []
+    failures: list[tuple[int, str, int]] = []
+    start = text.find("{")
+    while start != -1:
+        try:
+            value, end = decoder.raw_decode(text, start)
+        except _DuplicateKeyError as err:
+            raise DecisionParseError(text, [f"{err.key}: the key appears more than once"]) from err
+        except json.JSONDecodeError as err:
+            failures.append((start, err.msg, err.pos))
+            start = text.find("{", start + 1)
+            continue
+        except ValueError as err:
+            raise DecisionParseError(text, [f"reply: {err}"]) from err
+        found.append((start, value))
+        start = text.find("{", end)
+    if not found:
+        if failures:
+            first, message, pos = failures[0]
+            raise DecisionParseError(text, [_malformed(text, first, message, pos)])
+        raise DecisionParseError(text, ["reply: no JSON object found; answer with one JSON object"])
+    if len(found) > 1:
+        raise DecisionParseError(
+            text, [f"reply: expected exactly one JSON object, found {len(found)}"]
+        )
+    position, obj = found[0]
+    for first, message, pos in failures:
+        closing = _closing(text, first)
+        if first < position and (closing is None or closing > position):
+            # the object found is a fragment of a larger, malformed one
+            raise DecisionParseError(text, [_malformed(text, first, message, pos)])
+    return obj
+
+
+# ----------------------------------------------------------------------------- validation
+
+_Model = TypeVar("_Model", bound=_Strict)
+
+
+def _location(loc: Sequence[int | str]) -> str:
+    path = ""
+    for item in loc:
+        if isinstance(item, int):
+            path += f"[{item}]"
+        else:
+            path += ("." if path else "") + str(item)
+    return path
+
+
+def _excerpt(value: Any) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _problems(err: ValidationError) -> list[str]:
+    problems = []
+    for item in err.errors(include_url=False):
+        where = _location(item["loc"])
+        message = item["msg"]
+        kind = item["type"]
+        if kind == "missing":
+            message = "missing"
+        elif kind == "extra_forbidden":
+            message = "unknown key"
+        elif message.startswith("Value error, "):
+            message = message[len("Value error, ") :]
+        elif "input" in item:
+            message = f"{message}, got {_excerpt(item['input'])}"
+        for line in message.split("\n"):
+            problems.append(f"{where}: {line}" if where else line)
+    return problems
+
+
+def _validate(model: type[_Model], text: str, context: Mapping[str, Any]) -> _Model:
+    obj = extract_json_object(text)
+    try:
+        # validated in JSON mode, where strictness means JSON's own types
+        # (an array is a tuple, an integer is a float, "2" is not an integer)
+        return model.model_validate_json(
+            json.dumps(obj), context=dict(context), by_alias=True, by_name=False
+        )
+    except ValidationError as err:
+        raise DecisionParseError(text, _problems(err)) from err
+
+
+def _check_n_images(n_images: int) -> int:
+    if isinstance(n_images, bool) or not isinstance(n_images, int) or n_images < 1:
+        from .errors import InvalidInputError
+
+        raise InvalidInputError(f"n_images: expected a positive integer, got {n_images!r}")
+    return n_images
+
+
+def _check_options(options: str) -> str:
+    if not isinstance(options, str) or not options or any(o not in OPTIONS for o in options):
+        from .errors import InvalidInputError
+
+        raise InvalidInputError(f"options: expected letters from {OPTIONS!r}, got {options!r}")
+    return options
+
+
+def parse_initial(text: str, *, n_images: int = 12) -> InitialDecision:
+    """Parse the first-step reply; ``Selected Image`` must be in 1..n_images.
+
+    Raises:
+        DecisionParseError: with ``.raw`` and ``.problems`` (one per violation).
+    """
+    return _validate(InitialDecision, text, {"n_images": _check_n_images(n_images)})
+
+
+def parse_step(
+    text: str, *, options: str = OPTIONS, fpbr: bool = True, disambiguation: bool = True
+) -> StepDecision:
+    """Parse a frontal-step reply against what was offered.
+
+    Args:
+        text: the reply.
+        options: the option letters that were offered (``"ABCDE"``).
+        fpbr: Future-Past Bidirectional Reasoning on: ``Prediction`` is required
+            (and forbidden when off).
+        disambiguation: Disambiguation on: ``Confuse`` is required (and
+            forbidden when off).
+
+    Raises:
+        DecisionParseError: with ``.raw`` and ``.problems`` (one per violation).
+    """
+    context = {
+        "n_images": 3,
+        "options": _check_options(options),
+        "fpbr": bool(fpbr),
+        "disambiguation": bool(disambiguation),
+    }
+    return _validate(StepDecision, text, context)
+
+
+def parse_disambiguation(text: str, *, n_images: int = 12) -> DisambiguationDecision:
+    """Parse a Disambiguation reply; ``Selected Image`` must be in 1..n_images.
+
+    Raises:
+        DecisionParseError: with ``.raw`` and ``.problems`` (one per violation).
+    """
+    return _validate(DisambiguationDecision, text, {"n_images": _check_n_images(n_images)})
+
+
+# ----------------------------------------------------------------------------- JSON Schemas
+
+
+def _object(properties: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "type": "object",
+        "properties": properties,
+        "required": list(properties),
+        "additionalProperties": False,
+    }
+
+
+_TEXT = {"type": "string"}
+_DISTANCE = {"type": "number", "minimum": 0, "maximum": MAX_SAFE_DISTANCE_M}
+
+
+def _progress() -> dict[str, Any]:
+    return {
+        "type": "array",
+        "items": _object({"Subgoal": _TEXT, "Status": {"type": "string", "enum": list(STATUSES)}}),
+    }
+
+
+def _history() -> dict[str, Any]:
+    return _object({"Trajectory Summary": _TEXT, "Instruction Progress": _progress()})
+
+
+def _images(n_images: int) -> dict[str, Any]:
+    return {"type": "integer", "enum": list(range(1, n_images + 1))}
+
+
+def _schema(name: str, schema: dict[str, Any]) -> dict[str, Any]:
+    return {"name": name, "strict": True, "schema": schema}
+
+
+def initial_schema(n_images: int = 12) -> dict[str, Any]:
+    """The ``json_schema`` entry of ``response_format`` for the first-step reply.
+
+    Every object lists all its properties as required and forbids others,
+    as strict structured-output servers demand.
+    """
+    return _schema(
+        "initial_decision",
+        _object(
+            {
+                "Thought": _TEXT,
+                "Selected Image": _images(_check_n_images(n_images)),
+                "Safe Distance": _DISTANCE,
+                "Trajectory Summary": _TEXT,
+                "Instruction Progress": _progress(),
+            }
+        ),
+    )
+
+
+def step_schema(
+    options: str = OPTIONS, *, fpbr: bool = True, disambiguation: bool = True
+) -> dict[str, Any]:
+    """The ``json_schema`` entry of ``response_format`` for a frontal-step reply.
+
+    ``Degree`` is nullable (``["integer", "null"]``); ``Prediction`` and
+    ``Confuse`` appear only when FPBR and Disambiguation are on.
+    """
+    properties: dict[str, Any] = {"Thought": _TEXT}
+    if fpbr:
+        properties["Prediction"] = _TEXT
+    properties["Selected Image"] = _images(3)
+    properties["Action Option"] = {"type": "string", "enum": list(_check_options(options))}
+    properties["Degree"] = {"type": ["integer", "null"], "minimum": 1, "maximum": 180}
+    properties["Safe Distance"] = _DISTANCE
+    if disambiguation:
+        properties["Confuse"] = {"type": "boolean"}
+    properties["Updated History"] = _history()
+    return _schema("step_decision", _object(properties))
+
+
+def disambiguation_schema(n_images: int = 12) -> dict[str, Any]:
+    """The ``json_schema`` entry of ``response_format`` for a Disambiguation reply."""
+    return _schema(
+        "disambiguation_decision",
+        _object(
+            {
+                "Thought": _TEXT,
+                "Selected Image": _images(_check_n_images(n_images)),
+                "Safe Distance": _DISTANCE,
+                "Updated History": _history(),
+            }
+        ),
+    )
