@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-import prompt_fixtures as fx  # noqa: E402
-
-import fastsmartway as fsw  # noqa: E402
+import fastsmartway as fsw
+import prompt_fixtures as fx
 
 
 def median_seconds(fn, repeat: int, number: int) -> float:
