@@ -26,9 +26,27 @@ from .describe import (
     spatial_sentence,
     warmup,
 )
-from .errors import DecisionParseError, FastSmartWayError, InvalidInputError, TemplateError
+from .errors import (
+    DecisionParseError,
+    FastSmartWayError,
+    InvalidInputError,
+    MLLMError,
+    NavigationError,
+    ReplayMissError,
+    TemplateError,
+    TraceError,
+)
 
 if TYPE_CHECKING:
+    from .agent import (
+        AgentConfig,
+        Clamp,
+        Failure,
+        Phase,
+        State,
+        Transition,
+        transition,
+    )
     from .decisions import (
         DisambiguationDecision,
         InitialDecision,
@@ -42,6 +60,9 @@ if TYPE_CHECKING:
         parse_step,
         step_schema,
     )
+    from .navigator import (
+        Navigator,
+    )
     from .prompt import ImagePart, Message, Prompt, TextPart
     from .prompts import (
         ACTION_OPTIONS,
@@ -53,6 +74,34 @@ if TYPE_CHECKING:
         TaggingContext,
         reask,
     )
+    from .protocols import (
+        MLLM,
+        Completion,
+        MotionResult,
+        Move,
+        NoTagger,
+        Pose,
+        PoseReporter,
+        Robot,
+        Sensor,
+        Stop,
+        Tagger,
+        Usage,
+    )
+    from .records import (
+        EpisodeResult,
+        StageTimings,
+        StepRecord,
+    )
+    from .replay import (
+        RecordingMLLM,
+        ReplayMLLM,
+    )
+    from .traces import (
+        Trace,
+        TraceWriter,
+        read_trace,
+    )
 
 try:
     __version__ = version("fastsmartway")
@@ -61,28 +110,56 @@ except PackageNotFoundError:  # pragma: no cover - running from an uninstalled t
 
 _LAZY = {
     "ACTION_OPTIONS": "prompts",
+    "AgentConfig": "agent",
+    "Clamp": "agent",
+    "Completion": "protocols",
     "DisambiguationContext": "prompts",
     "DisambiguationDecision": "decisions",
+    "EpisodeResult": "records",
+    "Failure": "agent",
     "ImagePart": "prompt",
     "InitialContext": "prompts",
     "InitialDecision": "decisions",
+    "MLLM": "protocols",
     "Message": "prompt",
+    "MotionResult": "protocols",
+    "Move": "protocols",
+    "Navigator": "navigator",
+    "NoTagger": "protocols",
     "Observation": "prompts",
+    "Phase": "agent",
+    "Pose": "protocols",
+    "PoseReporter": "protocols",
     "Prompt": "prompt",
     "PromptLibrary": "prompts",
+    "RecordingMLLM": "replay",
+    "ReplayMLLM": "replay",
+    "Robot": "protocols",
+    "Sensor": "protocols",
+    "StageTimings": "records",
+    "State": "agent",
     "StepContext": "prompts",
     "StepDecision": "decisions",
+    "StepRecord": "records",
+    "Stop": "protocols",
     "Subgoal": "decisions",
+    "Tagger": "protocols",
     "TaggingContext": "prompts",
     "TextPart": "prompt",
+    "Trace": "traces",
+    "TraceWriter": "traces",
+    "Transition": "agent",
     "UpdatedHistory": "decisions",
+    "Usage": "protocols",
     "disambiguation_schema": "decisions",
     "initial_schema": "decisions",
     "parse_disambiguation": "decisions",
     "parse_initial": "decisions",
     "parse_step": "decisions",
+    "read_trace": "traces",
     "reask": "prompts",
     "step_schema": "decisions",
+    "transition": "agent",
 }
 
 
@@ -101,30 +178,60 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "ACTION_OPTIONS",
+    "MLLM",
+    "AgentConfig",
+    "Clamp",
     "ColumnScan",
+    "Completion",
     "DecisionParseError",
     "DescriberConfig",
     "Direction",
     "DisambiguationContext",
     "DisambiguationDecision",
+    "EpisodeResult",
+    "Failure",
     "FastSmartWayError",
     "ImagePart",
     "InitialContext",
     "InitialDecision",
     "Intrinsics",
     "InvalidInputError",
+    "MLLMError",
     "Message",
+    "MotionResult",
+    "Move",
+    "NavigationError",
+    "Navigator",
+    "NoTagger",
     "Observation",
+    "Phase",
+    "Pose",
+    "PoseReporter",
     "Prompt",
     "PromptLibrary",
+    "RecordingMLLM",
+    "ReplayMLLM",
+    "ReplayMissError",
+    "Robot",
+    "Sensor",
     "SpatialDescription",
+    "StageTimings",
+    "State",
     "StepContext",
     "StepDecision",
+    "StepRecord",
+    "Stop",
     "Subgoal",
+    "Tagger",
     "TaggingContext",
     "TemplateError",
     "TextPart",
+    "Trace",
+    "TraceError",
+    "TraceWriter",
+    "Transition",
     "UpdatedHistory",
+    "Usage",
     "View",
     "column_distances",
     "describe_frontal",
@@ -135,8 +242,10 @@ __all__ = [
     "parse_disambiguation",
     "parse_initial",
     "parse_step",
+    "read_trace",
     "reask",
     "spatial_sentence",
     "step_schema",
+    "transition",
     "warmup",
 ]

@@ -5,7 +5,11 @@
     FastSmartWayError
     ├── InvalidInputError (also ValueError)   bad arguments: arrays, poses, configuration
     ├── TemplateError                         a prompt template is missing or fails to render
-    └── DecisionParseError                    an MLLM reply is not a valid decision
+    ├── DecisionParseError                    an MLLM reply is not a valid decision
+    ├── MLLMError                             the multimodal model could not answer
+    │   └── ReplayMissError                   a replayed run met a prompt it never recorded
+    ├── NavigationError                       the navigator was used out of order
+    └── TraceError                            a trace file is malformed
 
 Every exception the package raises on purpose derives from
 :class:`FastSmartWayError`, so a robot stack can catch the package's errors in
@@ -17,7 +21,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-__all__ = ["DecisionParseError", "FastSmartWayError", "InvalidInputError", "TemplateError"]
+__all__ = [
+    "DecisionParseError",
+    "FastSmartWayError",
+    "InvalidInputError",
+    "MLLMError",
+    "NavigationError",
+    "ReplayMissError",
+    "TemplateError",
+    "TraceError",
+]
 
 
 class FastSmartWayError(Exception):
@@ -57,3 +70,19 @@ class DecisionParseError(FastSmartWayError):
         self.problems = tuple(problems)
         listed = "; ".join(self.problems) if self.problems else "unknown problem"
         super().__init__(f"the reply is not a valid decision: {listed}")
+
+
+class MLLMError(FastSmartWayError):
+    """The multimodal model could not answer (transport, server, or an unusable response)."""
+
+
+class ReplayMissError(MLLMError):
+    """A :class:`~fastsmartway.ReplayMLLM` was asked a prompt that is not in its recording."""
+
+
+class NavigationError(FastSmartWayError):
+    """The navigator was used out of order (``step()`` before ``reset()`` or after the end)."""
+
+
+class TraceError(FastSmartWayError):
+    """A trace file is malformed (not a fastsmartway trace, or a damaged line before the last)."""

@@ -1,0 +1,427 @@
+"""The navigator's pure core: a frozen state and the transition function.
+
+``transition(state, description, outcome, config)`` maps the state, the
+spatial description of the views the decision was made on, and the parsed
+decision (or a recorded failure) to the next state and the command to send.
+No IO, no clock, no randomness: it is tested as a table of cases.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from .decisions import (
+    OPTIONS,
+    DisambiguationDecision,
+    InitialDecision,
+    StepDecision,
+    UpdatedHistory,
+)
+from .describe import DescriberConfig, Direction, SpatialDescription
+from .errors import InvalidInputError
+from .protocols import Command, Move, Stop
+
+__all__ = [
+    "AgentConfig",
+    "Clamp",
+    "Decision",
+    "Failure",
+    "Phase",
+    "State",
+    "Transition",
+    "initial_state",
+    "observe_objects",
+    "transition",
+]
+
+Decision = InitialDecision | StepDecision | DisambiguationDecision
+
+
+class Phase(str, enum.Enum):
+    """What the next decision is about."""
+
+    INITIAL = "initial"
+    STEP = "step"
+    DISAMBIGUATE = "disambiguate"
+    DONE = "done"
+
+
+@dataclass(frozen=True, slots=True)
+class AgentConfig:
+    """Every setting of the agent (SPEC.md section 6), with the paper's defaults.
+
+    Attributes:
+        describer: the spatial describer's settings.
+        fpbr: Future-Past Bidirectional Reasoning (Prediction + past recall).
+        disambiguation: the Confuse field and the panorama it triggers.
+        max_steps: decisions per episode; then the episode ends without Stop.
+        max_disambiguations: Confuse=true honoured at most this often per episode.
+        max_parse_retries: re-asks after an unparseable reply (0 disables).
+        max_consecutive_failures: failed steps in a row that end the episode.
+        max_step_m: the longest forward motion of one step, metres.
+        safety_margin_m: kept between the robot and the measured obstacle, metres.
+        anti_stuck_turn_deg: added to the turn when the frontal sentences repeat
+            (negative: a slight right turn, as in the paper).
+        frontal_yaws_deg: the yaws of images 1, 2, 3 of a step (left, front, right).
+        panorama_yaws_deg: the yaws of images 1..12 of a panorama.
+        options: the step's action options offered (a subset of "ABCDE").
+        structured_output: pass the decision's JSON Schema to the MLLM.
+        max_observed_objects: most recent object names carried in the prompt.
+    """
+
+    describer: DescriberConfig = field(default_factory=DescriberConfig)
+    fpbr: bool = True
+    disambiguation: bool = True
+    max_steps: int = 20
+    max_disambiguations: int = 3
+    max_parse_retries: int = 2
+    max_consecutive_failures: int = 3
+    max_step_m: float = 3.0
+    safety_margin_m: float = 0.25
+    anti_stuck_turn_deg: float = -15.0
+    frontal_yaws_deg: tuple[float, ...] = (30.0, 0.0, -30.0)
+    panorama_yaws_deg: tuple[float, ...] = tuple(30.0 * i for i in range(12))
+    options: str = OPTIONS
+    structured_output: bool = True
+    max_observed_objects: int = 30
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.describer, DescriberConfig):
+            raise InvalidInputError(
+                f"AgentConfig.describer: expected a DescriberConfig, got {type(self.describer).__name__}"
+            )
+        for name in ("fpbr", "disambiguation", "structured_output"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidInputError(
+                    f"AgentConfig.{name}: expected a bool, got {getattr(self, name)!r}"
+                )
+        for name, low in (
+            ("max_steps", 1),
+            ("max_disambiguations", 0),
+            ("max_parse_retries", 0),
+            ("max_consecutive_failures", 1),
+            ("max_observed_objects", 0),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InvalidInputError(
+                    f"AgentConfig.{name}: expected an integer >= {low}, got {value!r}"
+                )
+        for name in ("max_step_m", "safety_margin_m"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise InvalidInputError(
+                    f"AgentConfig.{name}: expected a distance >= 0 metres, got {value!r}"
+                )
+        if not isinstance(self.anti_stuck_turn_deg, (int, float)) or not math.isfinite(
+            self.anti_stuck_turn_deg
+        ):
+            raise InvalidInputError(
+                f"AgentConfig.anti_stuck_turn_deg: expected a finite angle, got {self.anti_stuck_turn_deg!r}"
+            )
+        for name, count in (("frontal_yaws_deg", 3), ("panorama_yaws_deg", None)):
+            yaws = tuple(float(y) for y in getattr(self, name))
+            if (
+                not yaws
+                or (count is not None and len(yaws) != count)
+                or not all(map(math.isfinite, yaws))
+            ):
+                raise InvalidInputError(
+                    f"AgentConfig.{name}: expected {count or 'one or more'} finite yaws, got {yaws!r}"
+                )
+            object.__setattr__(self, name, yaws)
+        if not self.options or any(o not in OPTIONS for o in self.options):
+            raise InvalidInputError(
+                f"AgentConfig.options: expected letters from 'ABCDE', got {self.options!r}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready settings (for trace headers)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "describer":
+                value = {
+                    d.name: getattr(value, d.name) for d in dataclasses.fields(value) if d.init
+                }
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class Failure:
+    """A step whose decision could not be had: ``kind`` is ``"mllm"`` or ``"parse"``."""
+
+    kind: str
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class Clamp:
+    """A limit applied to the forward motion: what was asked, what was allowed, and why."""
+
+    reason: str
+    requested_m: float
+    allowed_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """Everything the agent carries between decisions."""
+
+    phase: Phase = Phase.INITIAL
+    decisions: int = 0
+    history: UpdatedHistory | None = None
+    previous_selected_image: int | None = None
+    previous_thought: str | None = None
+    previous_prediction: str | None = None
+    previous_sentences: tuple[str, ...] | None = None
+    observed_objects: tuple[str, ...] = ()
+    disambiguations_used: int = 0
+    consecutive_failures: int = 0
+    done_reason: str | None = None
+    stop_called: bool = False
+
+    @property
+    def done(self) -> bool:
+        return self.phase is Phase.DONE
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """The result of one transition: the next state, the command (None: no motion), the
+    clamps applied to the forward distance and notes on the rules that fired."""
+
+    state: State
+    command: Command | None
+    clamps: tuple[Clamp, ...] = ()
+    notes: tuple[str, ...] = ()
+
+
+def initial_state() -> State:
+    return State()
+
+
+def observe_objects(state: State, tags: Sequence[Sequence[str]], limit: int) -> State:
+    """The state with newly seen object names added (most recent last, at most ``limit``)."""
+    names = list(state.observed_objects)
+    for image_tags in tags:
+        for name in image_tags:
+            if name in names:
+                names.remove(name)
+            names.append(name)
+    kept = tuple(names[-limit:]) if limit else ()
+    return dataclasses.replace(state, observed_objects=kept)
+
+
+def _wrap(angle_deg: float) -> float:
+    return angle_deg - 360.0 * math.ceil((angle_deg - 180.0) / 360.0)
+
+
+def _direction_at(description: SpatialDescription, azimuth_deg: float) -> Direction | None:
+    """The described direction whose azimuth range holds ``azimuth_deg`` (None: outside)."""
+    azimuth = _wrap(azimuth_deg)
+    for direction in description.directions:
+        low, high = direction.azimuth_range_deg
+        if low <= azimuth < high or (
+            azimuth == high and high == description.directions[0].azimuth_range_deg[1]
+        ):
+            return direction
+    return None
+
+
+def _forward(
+    requested_m: float, direction: Direction | None, config: AgentConfig
+) -> tuple[float, tuple[Clamp, ...]]:
+    """The forward distance allowed toward ``direction``, and the clamps applied."""
+    clamps = []
+    allowed = max(0.0, requested_m)
+    if direction is None:
+        clamps.append(Clamp("direction outside the observed span: turn only", requested_m, 0.0))
+        return 0.0, tuple(clamps)
+    if direction.min_distance_m is None:
+        clamps.append(
+            Clamp(f"no depth data toward '{direction.label}': turn only", requested_m, 0.0)
+        )
+        return 0.0, tuple(clamps)
+    if allowed > config.max_step_m:
+        clamps.append(Clamp(f"max_step_m ({config.max_step_m:g} m)", allowed, config.max_step_m))
+        allowed = config.max_step_m
+    clearance = max(0.0, direction.min_distance_m - config.safety_margin_m)
+    if allowed > clearance:
+        clamps.append(
+            Clamp(
+                f"measured clearance toward '{direction.label}' ({direction.min_distance_m:.2f} m "
+                f"minus {config.safety_margin_m:g} m margin)",
+                allowed,
+                clearance,
+            )
+        )
+        allowed = clearance
+    return allowed, tuple(clamps)
+
+
+def _after_decision(state: State, config: AgentConfig, **changes: Any) -> State:
+    decisions = state.decisions + 1
+    state = dataclasses.replace(state, decisions=decisions, consecutive_failures=0, **changes)
+    if state.phase is not Phase.DONE and decisions >= config.max_steps:
+        state = dataclasses.replace(
+            state,
+            phase=Phase.DONE,
+            done_reason=f"max_steps ({config.max_steps}) reached without a stop",
+        )
+    return state
+
+
+def transition(
+    state: State,
+    description: SpatialDescription,
+    outcome: Decision | Failure,
+    config: AgentConfig,
+) -> Transition:
+    """Apply one decision (or failure) to the state.
+
+    Args:
+        state: the state the decision was asked in (not DONE).
+        description: the spatial description of the views shown: a panorama
+            in INITIAL and DISAMBIGUATE, the frontal description in STEP.
+        outcome: the parsed decision of the state's phase, or a Failure.
+        config: the agent's settings.
+
+    Returns:
+        The next state, the command (None for no motion), clamps and notes.
+
+    Raises:
+        InvalidInputError: the state is DONE, or the decision does not belong
+            to the state's phase.
+    """
+    if state.phase is Phase.DONE:
+        raise InvalidInputError("state: the episode is done; no transition applies")
+    if isinstance(outcome, Failure):
+        failures = state.consecutive_failures + 1
+        if failures >= config.max_consecutive_failures:
+            reason = f"{failures} consecutive failed steps; last: {outcome.kind}: {outcome.message}"
+            return Transition(
+                dataclasses.replace(
+                    state, consecutive_failures=failures, phase=Phase.DONE, done_reason=reason
+                ),
+                None,
+                notes=(f"failure ({outcome.kind}); the episode ends",),
+            )
+        return Transition(
+            dataclasses.replace(state, consecutive_failures=failures),
+            None,
+            notes=(f"failure ({outcome.kind}); no motion this step",),
+        )
+    expected = {
+        Phase.INITIAL: InitialDecision,
+        Phase.DISAMBIGUATE: DisambiguationDecision,
+        Phase.STEP: StepDecision,
+    }
+    if not isinstance(outcome, expected[state.phase]):
+        raise InvalidInputError(
+            f"outcome: expected a {expected[state.phase].__name__} in phase {state.phase.value}, "
+            f"got {type(outcome).__name__}"
+        )
+    if isinstance(outcome, (InitialDecision, DisambiguationDecision)):
+        return _panorama(state, description, outcome, config)
+    assert isinstance(outcome, StepDecision)
+    return _step(state, description, outcome, config)
+
+
+def _panorama(
+    state: State,
+    description: SpatialDescription,
+    decision: InitialDecision | DisambiguationDecision,
+    config: AgentConfig,
+) -> Transition:
+    index = decision.selected_image - 1
+    if index >= len(config.panorama_yaws_deg) or index >= len(description.directions):
+        raise InvalidInputError(
+            f"outcome: Selected Image {decision.selected_image} but only "
+            f"{min(len(config.panorama_yaws_deg), len(description.directions))} panorama views were described"
+        )
+    turn = _wrap(config.panorama_yaws_deg[index])
+    forward, clamps = _forward(decision.safe_distance, description.directions[index], config)
+    if isinstance(decision, InitialDecision):
+        history = UpdatedHistory(
+            trajectory_summary=decision.trajectory_summary,
+            instruction_progress=decision.instruction_progress,
+        )
+    else:
+        history = decision.updated_history
+    state = _after_decision(
+        state,
+        config,
+        phase=Phase.STEP,
+        history=history,
+        previous_selected_image=decision.selected_image,
+        previous_thought=decision.thought,
+        previous_prediction=None,
+        previous_sentences=None,  # the robot re-oriented: nothing to compare with
+    )
+    return Transition(state, Move(turn, forward), clamps)
+
+
+def _step(
+    state: State, description: SpatialDescription, decision: StepDecision, config: AgentConfig
+) -> Transition:
+    notes: list[str] = []
+    carried = {
+        "history": decision.updated_history,
+        "previous_selected_image": decision.selected_image,
+        "previous_thought": decision.thought,
+        "previous_prediction": decision.prediction,
+        "previous_sentences": description.sentences,
+    }
+    if decision.confuse and config.disambiguation:
+        if state.disambiguations_used < config.max_disambiguations:
+            state = _after_decision(
+                state,
+                config,
+                phase=Phase.DISAMBIGUATE,
+                disambiguations_used=state.disambiguations_used + 1,
+                **carried,
+            )
+            return Transition(
+                state, None, notes=("confused: no motion; the next decision is a panorama",)
+            )
+        notes.append(
+            f"confused, but the disambiguation budget ({config.max_disambiguations}) is spent: acting on the decision"
+        )
+    option = decision.action_option
+    if option == "E":
+        state = _after_decision(
+            state, config, phase=Phase.DONE, done_reason="stop", stop_called=True, **carried
+        )
+        return Transition(state, Stop(), notes=tuple(notes))
+    if option == "D":
+        turn, requested = 180.0, None
+    elif option == "A":
+        turn, requested = (
+            config.frontal_yaws_deg[decision.selected_image - 1],
+            decision.safe_distance,
+        )
+    else:
+        assert decision.degree is not None  # the parser requires it for B and C
+        turn = float(decision.degree) if option == "B" else -float(decision.degree)
+        requested = decision.safe_distance
+    if state.previous_sentences is not None and state.previous_sentences == description.sentences:
+        turn += config.anti_stuck_turn_deg
+        notes.append(
+            f"anti-stuck: the frontal sentences repeat; turn adjusted by {config.anti_stuck_turn_deg:g} degrees"
+        )
+    forward = 0.0
+    clamps: tuple[Clamp, ...] = ()
+    if requested is not None:  # D turns around without moving
+        # the clearance is checked where the robot will actually drive (after any anti-stuck turn)
+        forward, clamps = _forward(requested, _direction_at(description, turn), config)
+    state = _after_decision(state, config, phase=Phase.STEP, **carried)
+    return Transition(state, Move(_wrap(turn), forward), clamps, tuple(notes))

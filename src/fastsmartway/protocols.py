@@ -1,0 +1,175 @@
+"""The seams to the outside world: the MLLM, the sensor, the robot and the tagger.
+
+Each is a :class:`typing.Protocol`; anything with the right methods fits.
+Frames and units are those of ``docs/conventions.md``: degrees, CCW positive
+(+30 is left), metres. ``fastsmartway.testing`` has fakes of each and
+contract checks an adapter can run against itself.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from .camera import View
+from .errors import InvalidInputError
+from .prompt import Prompt
+
+__all__ = [
+    "MLLM",
+    "Command",
+    "Completion",
+    "MotionResult",
+    "Move",
+    "NoTagger",
+    "Pose",
+    "PoseReporter",
+    "Robot",
+    "Sensor",
+    "Stop",
+    "Tagger",
+    "Usage",
+]
+
+Image = npt.NDArray[np.uint8] | bytes
+
+
+@dataclass(frozen=True, slots=True)
+class Usage:
+    """Token counts of one completion, as the server reported them."""
+
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    total_tokens: int = 0
+
+    def __add__(self, other: Usage) -> Usage:
+        return Usage(
+            self.prompt_tokens + other.prompt_tokens,
+            self.completion_tokens + other.completion_tokens,
+            self.total_tokens + other.total_tokens,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Completion:
+    """What an MLLM answered: the text, the model that answered, token usage when known."""
+
+    text: str
+    model: str = ""
+    usage: Usage | None = None
+
+
+@runtime_checkable
+class MLLM(Protocol):
+    """A multimodal LLM.
+
+    ``complete`` sends the prompt (text and images, in order) and returns the
+    first choice's text. ``response_schema``, when given, is the ``json_schema``
+    entry of a structured-output ``response_format`` (see
+    :func:`fastsmartway.step_schema`); a model that cannot honour it may ignore
+    it, since every reply is parsed strictly anyway. It raises
+    :class:`~fastsmartway.MLLMError` (or any exception: the navigator records
+    it as a failed step) when no answer can be had.
+    """
+
+    def complete(
+        self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
+    ) -> Completion: ...
+
+
+@runtime_checkable
+class Sensor(Protocol):
+    """Cameras that return RGB-D views at requested headings.
+
+    ``observe(yaws_deg)`` returns one :class:`~fastsmartway.View` per requested
+    yaw, in the same order, each with ``yaw_deg`` equal to the request
+    (degrees relative to the robot's current heading, CCW positive; compared
+    modulo 360), depth, intrinsics and RGB. A rig of three fixed cameras and a
+    robot that turns its one camera (and back) both fit; the robot's heading
+    must be the same before and after the call.
+    """
+
+    def observe(self, yaws_deg: Sequence[float]) -> list[View]: ...
+
+
+@dataclass(frozen=True, slots=True)
+class Move:
+    """Turn on the spot by ``turn_deg`` (CCW positive, in (-180, 180]), then drive
+    straight ``forward_m`` metres (>= 0)."""
+
+    turn_deg: float
+    forward_m: float
+
+    def __post_init__(self) -> None:
+        if (
+            not (math.isfinite(self.turn_deg) and math.isfinite(self.forward_m))
+            or self.forward_m < 0
+        ):
+            raise InvalidInputError(
+                f"Move: expected a finite turn and a forward distance >= 0, got {self.turn_deg!r}, "
+                f"{self.forward_m!r}"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    """End the episode here: the robot believes it has arrived."""
+
+
+Command = Move | Stop
+
+
+@dataclass(frozen=True, slots=True)
+class MotionResult:
+    """What the robot did: degrees actually turned, metres actually moved, whether it collided."""
+
+    turned_deg: float
+    moved_m: float
+    collided: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """A planar pose in the robot's odometry frame: metres and degrees (CCW positive)."""
+
+    x: float
+    y: float
+    yaw_deg: float
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """The mobile base. ``execute(Move(...))`` turns first, then drives straight, and
+    reports what happened; it stops short on a collision and says so.
+    ``execute(Stop())`` halts the robot (and ends an episode)."""
+
+    def execute(self, command: Command) -> MotionResult: ...
+
+
+@runtime_checkable
+class PoseReporter(Protocol):
+    """Optional for a :class:`Robot`: its pose, recorded in traces."""
+
+    def pose(self) -> Pose: ...
+
+
+@runtime_checkable
+class Tagger(Protocol):
+    """Object recognition: one list of object names per RGB image, in image order."""
+
+    def tag(self, images: Sequence[Image]) -> list[list[str]]: ...
+
+
+class NoTagger:
+    """A tagger that recognises nothing (the prompt then says "none recognised")."""
+
+    def tag(self, images: Sequence[Image]) -> list[list[str]]:
+        return [[] for _ in images]
+
+    def __repr__(self) -> str:
+        return "NoTagger()"

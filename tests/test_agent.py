@@ -1,0 +1,459 @@
+"""The pure transition function as a table of cases: every rule of SPEC.md section 6."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+import replies
+from fastsmartway import (
+    AgentConfig,
+    Direction,
+    Failure,
+    InvalidInputError,
+    Move,
+    Phase,
+    SpatialDescription,
+    State,
+    Stop,
+    direction_label,
+    parse_disambiguation,
+    parse_initial,
+    parse_step,
+    spatial_sentence,
+    transition,
+)
+
+CONFIG = AgentConfig()
+FRONTAL_BINS = (
+    (60.0, (36.0, 60.0)),
+    (30.0, (12.0, 36.0)),
+    (0.0, (-12.0, 12.0)),
+    (-30.0, (-36.0, -12.0)),
+    (-60.0, (-60.0, -36.0)),
+)
+
+
+def direction(yaw, span, distance):
+    label = direction_label(yaw)
+    status, sentence = spatial_sentence(label, distance)
+    return Direction(yaw, label, distance, distance, span, status, sentence)
+
+
+def frontal(*distances):
+    distances = distances or (5.0,) * 5
+    return SpatialDescription(
+        "frontal",
+        tuple(direction(y, span, d) for (y, span), d in zip(FRONTAL_BINS, distances, strict=True)),
+    )
+
+
+def panorama(*distances):
+    distances = distances or (5.0,) * 12
+    return SpatialDescription(
+        "panorama",
+        tuple(
+            direction(30.0 * i, (30.0 * i - 22.5, 30.0 * i + 22.5), d)
+            for i, d in enumerate(distances)
+        ),
+    )
+
+
+STEPPING = State(phase=Phase.STEP, decisions=1)
+CONFUSED_ONCE = dataclasses.replace(STEPPING, disambiguations_used=3)
+REPEATING = dataclasses.replace(STEPPING, previous_sentences=frontal().sentences)
+
+
+def wall(clear: float, index: int, n: int = 5):
+    values = [5.0] * n
+    values[index] = clear
+    return values
+
+
+# name, state, description, outcome, config, command, expected state fields, clamp reason prefixes, note words
+CASES = [
+    (
+        "initial turns to the selected image",
+        State(),
+        panorama(),
+        parse_initial(replies.initial(4, 2.0)),
+        CONFIG,
+        Move(90.0, 2.0),
+        {"phase": Phase.STEP, "decisions": 1, "previous_selected_image": 4},
+        [],
+        [],
+    ),
+    (
+        "initial: image 7 is behind",
+        State(),
+        panorama(),
+        parse_initial(replies.initial(7, 1.0)),
+        CONFIG,
+        Move(180.0, 1.0),
+        {"phase": Phase.STEP},
+        [],
+        [],
+    ),
+    (
+        "initial: image 10 is 90 degrees right",
+        State(),
+        panorama(),
+        parse_initial(replies.initial(10, 1.0)),
+        CONFIG,
+        Move(-90.0, 1.0),
+        {},
+        [],
+        [],
+    ),
+    (
+        "initial: forward capped by max_step_m",
+        State(),
+        panorama(),
+        parse_initial(replies.initial(1, 5.0)),
+        CONFIG,
+        Move(0.0, 3.0),
+        {},
+        ["max_step_m"],
+        [],
+    ),
+    (
+        "initial: forward capped by the view's clearance",
+        State(),
+        panorama(*wall(1.0, 0, 12)),
+        parse_initial(replies.initial(1, 2.0)),
+        CONFIG,
+        Move(0.0, 0.75),
+        {},
+        ["measured clearance"],
+        [],
+    ),
+    (
+        "initial: no depth data toward the image: turn only",
+        State(),
+        panorama(*wall(None, 3, 12)),
+        parse_initial(replies.initial(4, 2.0)),
+        CONFIG,
+        Move(90.0, 0.0),
+        {},
+        ["no depth data"],
+        [],
+    ),
+    (
+        "step A, image 1: turn left 30",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("A", 1, 1.0)),
+        CONFIG,
+        Move(30.0, 1.0),
+        {"phase": Phase.STEP, "decisions": 2},
+        [],
+        [],
+    ),
+    (
+        "step A, image 2: straight",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0)),
+        CONFIG,
+        Move(0.0, 1.0),
+        {},
+        [],
+        [],
+    ),
+    (
+        "step A, image 3: turn right 30",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("A", 3, 1.0)),
+        CONFIG,
+        Move(-30.0, 1.0),
+        {},
+        [],
+        [],
+    ),
+    (
+        "step A into a wall 1 m ahead asking 3 m",
+        STEPPING,
+        frontal(*wall(1.0, 2)),
+        parse_step(replies.step("A", 2, 3.0)),
+        CONFIG,
+        Move(0.0, 0.75),
+        {},
+        ["measured clearance"],
+        [],
+    ),
+    (
+        "step B 45: left, checked in the left-60 bin",
+        STEPPING,
+        frontal(*wall(1.25, 0)),
+        parse_step(replies.step("B", 1, 2.0, 45)),
+        CONFIG,
+        Move(45.0, 1.0),
+        {},
+        ["measured clearance"],
+        [],
+    ),
+    (
+        "step C 20: right, checked in the right-30 bin",
+        STEPPING,
+        frontal(*wall(0.5, 3)),
+        parse_step(replies.step("C", 3, 2.0, 20)),
+        CONFIG,
+        Move(-20.0, 0.25),
+        {},
+        ["measured clearance"],
+        [],
+    ),
+    (
+        "step B 90: outside the observed span: turn only",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("B", 1, 2.0, 90)),
+        CONFIG,
+        Move(90.0, 0.0),
+        {},
+        ["direction outside"],
+        [],
+    ),
+    (
+        "step C 60: the span's edge is observed",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("C", 3, 1.0, 60)),
+        CONFIG,
+        Move(-60.0, 1.0),
+        {},
+        [],
+        [],
+    ),
+    (
+        "step D: turn around without moving",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("D", 2, 2.0)),
+        CONFIG,
+        Move(180.0, 0.0),
+        {"phase": Phase.STEP},
+        [],
+        [],
+    ),
+    (
+        "step E: stop",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("E", 2, 0.0)),
+        CONFIG,
+        Stop(),
+        {"phase": Phase.DONE, "stop_called": True, "done_reason": "stop"},
+        [],
+        [],
+    ),
+    (
+        "step A toward no depth data: turn only",
+        STEPPING,
+        frontal(*wall(None, 1)),
+        parse_step(replies.step("A", 1, 1.0)),
+        CONFIG,
+        Move(30.0, 0.0),
+        {},
+        ["no depth data"],
+        [],
+    ),
+    (
+        "confuse: no motion, next a panorama",
+        STEPPING,
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0, confuse=True)),
+        CONFIG,
+        None,
+        {"phase": Phase.DISAMBIGUATE, "disambiguations_used": 1},
+        [],
+        ["confused"],
+    ),
+    (
+        "confuse with the budget spent: act on the decision",
+        CONFUSED_ONCE,
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0, confuse=True)),
+        CONFIG,
+        Move(0.0, 1.0),
+        {"phase": Phase.STEP, "disambiguations_used": 3},
+        [],
+        ["budget"],
+    ),
+    (
+        "anti-stuck: repeated sentences add a right turn",
+        REPEATING,
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0)),
+        CONFIG,
+        Move(-15.0, 1.0),
+        {},
+        [],
+        ["anti-stuck"],
+    ),
+    (
+        "anti-stuck turn is configurable",
+        REPEATING,
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0)),
+        AgentConfig(anti_stuck_turn_deg=-30.0),
+        Move(-30.0, 1.0),
+        {},
+        [],
+        ["anti-stuck"],
+    ),
+    (
+        "no anti-stuck when the sentences changed",
+        dataclasses.replace(STEPPING, previous_sentences=frontal(*wall(2.0, 4)).sentences),
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0)),
+        CONFIG,
+        Move(0.0, 1.0),
+        {},
+        [],
+        [],
+    ),
+    (
+        "the last allowed decision still moves, then the episode ends",
+        dataclasses.replace(STEPPING, decisions=19),
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0)),
+        CONFIG,
+        Move(0.0, 1.0),
+        {
+            "phase": Phase.DONE,
+            "stop_called": False,
+            "done_reason": "max_steps (20) reached without a stop",
+        },
+        [],
+        [],
+    ),
+    (
+        "a failure: no motion, same phase",
+        STEPPING,
+        frontal(),
+        Failure("mllm", "timeout"),
+        CONFIG,
+        None,
+        {"phase": Phase.STEP, "consecutive_failures": 1, "decisions": 1},
+        [],
+        ["failure"],
+    ),
+    (
+        "the third failure in a row ends the episode",
+        dataclasses.replace(STEPPING, consecutive_failures=2),
+        frontal(),
+        Failure("parse", "Thought: missing"),
+        CONFIG,
+        None,
+        {
+            "phase": Phase.DONE,
+            "done_reason": "3 consecutive failed steps; last: parse: Thought: missing",
+        },
+        [],
+        ["ends"],
+    ),
+    (
+        "a decision resets the failure count",
+        dataclasses.replace(STEPPING, consecutive_failures=2),
+        frontal(),
+        parse_step(replies.step("A", 2, 1.0)),
+        CONFIG,
+        Move(0.0, 1.0),
+        {"consecutive_failures": 0},
+        [],
+        [],
+    ),
+    (
+        "disambiguation re-orients and goes back to frontal steps",
+        dataclasses.replace(STEPPING, phase=Phase.DISAMBIGUATE, previous_sentences=("x",)),
+        panorama(),
+        parse_disambiguation(replies.disambiguation(3, 1.5)),
+        CONFIG,
+        Move(60.0, 1.5),
+        {"phase": Phase.STEP, "previous_sentences": None, "previous_selected_image": 3},
+        [],
+        [],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "state", "description", "outcome", "config", "command", "fields", "clamps", "notes"),
+    CASES,
+    ids=[case[0] for case in CASES],
+)
+def test_transition_table(
+    name, state, description, outcome, config, command, fields, clamps, notes
+):
+    """Each rule gives the expected command, state, clamps and notes."""
+    result = transition(state, description, outcome, config)
+    if command is None:
+        assert result.command is None
+    elif isinstance(command, Stop):
+        assert isinstance(result.command, Stop)
+    else:
+        assert isinstance(result.command, Move)
+        assert result.command.turn_deg == pytest.approx(command.turn_deg)
+        assert result.command.forward_m == pytest.approx(command.forward_m)
+    for key, value in fields.items():
+        assert getattr(result.state, key) == value, key
+    assert len(result.clamps) == len(clamps)
+    for clamp, prefix in zip(result.clamps, clamps, strict=True):
+        assert clamp.reason.startswith(prefix)
+        assert clamp.allowed_m <= clamp.requested_m
+    for word in notes:
+        assert any(word in note for note in result.notes), result.notes
+    if not notes:
+        assert result.notes == ()
+
+
+def test_history_and_previous_values_are_carried():
+    """A step decision's history, thought, prediction, image and sentences become the state's."""
+    decision = parse_step(replies.step("B", 1, 1.0, 30, thought="Turn toward the door."))
+    result = transition(STEPPING, frontal(), decision, CONFIG)
+    assert result.state.history == decision.updated_history
+    assert result.state.previous_thought == "Turn toward the door."
+    assert result.state.previous_prediction == "The kitchen counter ahead."
+    assert result.state.previous_selected_image == 1
+    assert result.state.previous_sentences == frontal().sentences
+    initial = transition(State(), panorama(), parse_initial(replies.initial(2)), CONFIG)
+    assert initial.state.history.trajectory_summary == "In a hallway."
+    assert initial.state.history.instruction_progress[0].subgoal == "Walk into the kitchen"
+
+
+def test_transition_is_pure():
+    """The same inputs give equal results and the input state is unchanged."""
+    decision = parse_step(replies.step("A", 2, 1.0))
+    before = dataclasses.replace(REPEATING)
+    a = transition(REPEATING, frontal(), decision, CONFIG)
+    b = transition(REPEATING, frontal(), decision, CONFIG)
+    assert a == b
+    assert before == REPEATING
+
+
+def test_misuse_is_a_clear_error():
+    """A done state, or a decision of the wrong phase, raises InvalidInputError."""
+    with pytest.raises(InvalidInputError, match="done"):
+        transition(State(phase=Phase.DONE), frontal(), Failure("mllm", "x"), CONFIG)
+    with pytest.raises(InvalidInputError, match="StepDecision"):
+        transition(STEPPING, frontal(), parse_initial(replies.initial()), CONFIG)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "word"),
+    [
+        ({"max_steps": 0}, "max_steps"),
+        ({"max_step_m": -1.0}, "max_step_m"),
+        ({"options": "AXE"}, "options"),
+        ({"frontal_yaws_deg": (30.0, 0.0)}, "frontal_yaws_deg"),
+        ({"fpbr": "yes"}, "fpbr"),
+        ({"describer": {}}, "describer"),
+    ],
+)
+def test_bad_agent_config_is_rejected(kwargs, word):
+    """AgentConfig validates every field and names the one that is wrong."""
+    with pytest.raises(InvalidInputError, match=word):
+        AgentConfig(**kwargs)
