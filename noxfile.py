@@ -45,3 +45,4 @@ def bench(session: nox.Session) -> None:
     session.install(".")
     session.run("python", "benchmarks/bench_describe.py", *session.posargs)
     session.run("python", "benchmarks/bench_prompts.py", *session.posargs)
+    session.run("python", "benchmarks/bench_navigator.py")

@@ -37,7 +37,9 @@ def main() -> None:
     args = parser.parse_args()
     library = fsw.PromptLibrary()
     obs = fx.frontal_observation()
-    big = tuple(np.random.default_rng(i).integers(0, 256, (224, 224, 3), dtype=np.uint8) for i in range(3))
+    big = tuple(
+        np.random.default_rng(i).integers(0, 256, (224, 224, 3), dtype=np.uint8) for i in range(3)
+    )
     frontal = fsw.Observation(big, obs.labels, obs.tags, obs.sentences)
     context = fsw.StepContext(
         instruction=fx.INSTRUCTIONS[7],
@@ -65,11 +67,19 @@ def main() -> None:
     fenced = "Here is my decision:\n```json\n" + reply + "\n```"
     library.render_step(context)
     cases = [
-        ("render_step (3 x 224x224 images, full history)", lambda: library.render_step(context), 2000),
+        (
+            "render_step (3 x 224x224 images, full history)",
+            lambda: library.render_step(context),
+            2000,
+        ),
         ("render_initial (12 images)", lambda: library.render_initial(panorama), 1000),
         ("parse_step (plain JSON)", lambda: fsw.parse_step(reply), 5000),
         ("parse_step (fenced, with prose)", lambda: fsw.parse_step(fenced), 5000),
-        ("Prompt.fingerprint (3 x 224x224 images)", lambda: library.render_step(context).fingerprint(), 500),
+        (
+            "Prompt.fingerprint (3 x 224x224 images)",
+            lambda: library.render_step(context).fingerprint(),
+            500,
+        ),
     ]
     print(f"python {sys.version.split()[0]}, repeat={args.repeat}\n")
     print("| operation | median |")
