@@ -27,12 +27,20 @@ from .describe import (
     warmup,
 )
 from .errors import (
+    AuthenticationError,
+    BadResponseError,
     DecisionParseError,
     FastSmartWayError,
     InvalidInputError,
+    MLLMConnectionError,
     MLLMError,
+    MLLMTimeoutError,
     NavigationError,
+    RateLimitError,
     ReplayMissError,
+    RequestRejectedError,
+    RetriesExhaustedError,
+    ServerError,
     TemplateError,
     TraceError,
 )
@@ -47,6 +55,10 @@ if TYPE_CHECKING:
         Transition,
         transition,
     )
+    from .client import (
+        OpenAIChat,
+        RetryPolicy,
+    )
     from .decisions import (
         DisambiguationDecision,
         InitialDecision,
@@ -59,6 +71,9 @@ if TYPE_CHECKING:
         parse_initial,
         parse_step,
         step_schema,
+    )
+    from .images import (
+        encode_jpeg,
     )
     from .navigator import (
         Navigator,
@@ -97,6 +112,9 @@ if TYPE_CHECKING:
         RecordingMLLM,
         ReplayMLLM,
     )
+    from .tagger import (
+        MLLMTagger,
+    )
     from .traces import (
         Trace,
         TraceWriter,
@@ -121,12 +139,14 @@ _LAZY = {
     "InitialContext": "prompts",
     "InitialDecision": "decisions",
     "MLLM": "protocols",
+    "MLLMTagger": "tagger",
     "Message": "prompt",
     "MotionResult": "protocols",
     "Move": "protocols",
     "Navigator": "navigator",
     "NoTagger": "protocols",
     "Observation": "prompts",
+    "OpenAIChat": "client",
     "Phase": "agent",
     "Pose": "protocols",
     "PoseReporter": "protocols",
@@ -134,6 +154,7 @@ _LAZY = {
     "PromptLibrary": "prompts",
     "RecordingMLLM": "replay",
     "ReplayMLLM": "replay",
+    "RetryPolicy": "client",
     "Robot": "protocols",
     "Sensor": "protocols",
     "StageTimings": "records",
@@ -152,6 +173,7 @@ _LAZY = {
     "UpdatedHistory": "decisions",
     "Usage": "protocols",
     "disambiguation_schema": "decisions",
+    "encode_jpeg": "images",
     "initial_schema": "decisions",
     "parse_disambiguation": "decisions",
     "parse_initial": "decisions",
@@ -180,6 +202,8 @@ __all__ = [
     "ACTION_OPTIONS",
     "MLLM",
     "AgentConfig",
+    "AuthenticationError",
+    "BadResponseError",
     "Clamp",
     "ColumnScan",
     "Completion",
@@ -196,7 +220,10 @@ __all__ = [
     "InitialDecision",
     "Intrinsics",
     "InvalidInputError",
+    "MLLMConnectionError",
     "MLLMError",
+    "MLLMTagger",
+    "MLLMTimeoutError",
     "Message",
     "MotionResult",
     "Move",
@@ -204,16 +231,22 @@ __all__ = [
     "Navigator",
     "NoTagger",
     "Observation",
+    "OpenAIChat",
     "Phase",
     "Pose",
     "PoseReporter",
     "Prompt",
     "PromptLibrary",
+    "RateLimitError",
     "RecordingMLLM",
     "ReplayMLLM",
     "ReplayMissError",
+    "RequestRejectedError",
+    "RetriesExhaustedError",
+    "RetryPolicy",
     "Robot",
     "Sensor",
+    "ServerError",
     "SpatialDescription",
     "StageTimings",
     "State",
@@ -238,6 +271,7 @@ __all__ = [
     "describe_panorama",
     "direction_label",
     "disambiguation_schema",
+    "encode_jpeg",
     "initial_schema",
     "parse_disambiguation",
     "parse_initial",

@@ -7,6 +7,14 @@
     ├── TemplateError                         a prompt template is missing or fails to render
     ├── DecisionParseError                    an MLLM reply is not a valid decision
     ├── MLLMError                             the multimodal model could not answer
+    │   ├── AuthenticationError               401/403: the key or its rights are wrong (never retried)
+    │   ├── RequestRejectedError              another 4xx: the request itself is wrong (never retried)
+    │   ├── RateLimitError                    429 (retried; raised inside RetriesExhaustedError)
+    │   ├── ServerError                       408, 409, 5xx (retried)
+    │   ├── MLLMTimeoutError                  connect or read timeout (retried)
+    │   ├── MLLMConnectionError               refused, reset, or cut-off connection (retried)
+    │   ├── BadResponseError                  a body that is not a usable completion
+    │   ├── RetriesExhaustedError             every attempt failed: .attempts, .last_error
     │   └── ReplayMissError                   a replayed run met a prompt it never recorded
     ├── NavigationError                       the navigator was used out of order
     └── TraceError                            a trace file is malformed
@@ -22,12 +30,20 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 __all__ = [
+    "AuthenticationError",
+    "BadResponseError",
     "DecisionParseError",
     "FastSmartWayError",
     "InvalidInputError",
+    "MLLMConnectionError",
     "MLLMError",
+    "MLLMTimeoutError",
     "NavigationError",
+    "RateLimitError",
     "ReplayMissError",
+    "RequestRejectedError",
+    "RetriesExhaustedError",
+    "ServerError",
     "TemplateError",
     "TraceError",
 ]
@@ -74,6 +90,58 @@ class DecisionParseError(FastSmartWayError):
 
 class MLLMError(FastSmartWayError):
     """The multimodal model could not answer (transport, server, or an unusable response)."""
+
+
+class _HTTPStatusError(MLLMError):
+    """An HTTP error status; ``status`` is the code, the message holds a redacted excerpt."""
+
+    def __init__(self, message: str, status: int | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+class AuthenticationError(_HTTPStatusError):
+    """401 or 403: the API key is missing, wrong, or lacks access. Never retried."""
+
+
+class RequestRejectedError(_HTTPStatusError):
+    """A 4xx other than 401, 403, 408, 409 and 429 (400, 404, 422, ...). Never retried."""
+
+
+class RateLimitError(_HTTPStatusError):
+    """429 Too Many Requests (retried, honouring Retry-After)."""
+
+
+class ServerError(_HTTPStatusError):
+    """408, 409 or 5xx (retried)."""
+
+
+class MLLMTimeoutError(MLLMError):
+    """The connection or the response took longer than the configured timeout (retried)."""
+
+
+class MLLMConnectionError(MLLMError):
+    """The connection was refused, reset or cut off mid-response (retried)."""
+
+
+class BadResponseError(MLLMError):
+    """The server answered, but not with a usable completion: a body that is not the
+    expected JSON, no choices, empty or null content, a refusal, or a reply cut off by
+    ``max_tokens`` (``finish_reason == "length"``). Not retried."""
+
+
+class RetriesExhaustedError(MLLMError):
+    """Every attempt failed with a retryable error.
+
+    Attributes:
+        attempts: how many requests were sent.
+        last_error: the last attempt's error (also the ``__cause__``).
+    """
+
+    def __init__(self, attempts: int, last_error: MLLMError) -> None:
+        super().__init__(f"gave up after {attempts} attempts; last error: {last_error}")
+        self.attempts = attempts
+        self.last_error = last_error
 
 
 class ReplayMissError(MLLMError):

@@ -57,11 +57,13 @@ class Usage:
 
 @dataclass(frozen=True, slots=True)
 class Completion:
-    """What an MLLM answered: the text, the model that answered, token usage when known."""
+    """What an MLLM answered: the text, the model that answered, token usage and the
+    finish reason when known."""
 
     text: str
     model: str = ""
     usage: Usage | None = None
+    finish_reason: str | None = None
 
 
 @runtime_checkable

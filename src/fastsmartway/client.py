@@ -1,0 +1,542 @@
+"""An OpenAI-compatible Chat Completions client over httpx (OpenAI, Azure OpenAI, vLLM,
+SGLang, Ollama, LM Studio), implementing the :class:`~fastsmartway.MLLM` protocol.
+
+All IO goes through one injected or owned ``httpx.Client`` (connection
+pooling; thread-safe). The API key lives in a private holder whose ``repr``
+is a mask; it is added to request headers only, and every excerpt of a
+server's body that reaches an exception is redacted.
+"""
+
+from __future__ import annotations
+
+import base64
+import email.utils
+import json
+import logging
+import math
+import os
+import random
+import re
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import httpx
+
+from .errors import (
+    AuthenticationError,
+    BadResponseError,
+    InvalidInputError,
+    MLLMConnectionError,
+    MLLMError,
+    MLLMTimeoutError,
+    RateLimitError,
+    RequestRejectedError,
+    RetriesExhaustedError,
+    ServerError,
+)
+from .images import encode_jpeg
+from .prompt import ImagePart, Prompt, TextPart
+from .protocols import Completion, Usage
+
+__all__ = ["ENVIRONMENT", "OpenAIChat", "RetryPolicy"]
+
+log = logging.getLogger("fastsmartway.client")
+
+ResponseFormat = Literal["json_schema", "json_object", "none"]
+Detail = Literal["low", "high", "auto"]
+
+ENVIRONMENT = {
+    "FASTSMARTWAY_MODEL": "model name (for Azure: the deployment name)",
+    "OPENAI_API_KEY": "API key (Authorization: Bearer); optional for local servers",
+    "OPENAI_BASE_URL": "base URL, e.g. https://api.openai.com/v1 or http://localhost:8000/v1",
+    "AZURE_OPENAI_API_KEY": "Azure key (api-key header); selects Azure mode with AZURE_OPENAI_ENDPOINT",
+    "AZURE_OPENAI_ENDPOINT": "Azure resource endpoint, e.g. https://my-resource.openai.azure.com",
+    "OPENAI_API_VERSION": "Azure api-version query parameter (default 2024-10-21)",
+    "FASTSMARTWAY_RESPONSE_FORMAT": "json_schema (default), json_object or none",
+    "FASTSMARTWAY_IMAGE_DETAIL": "low (default), high or auto",
+    "FASTSMARTWAY_MAX_TOKENS": "completion token limit (default 1024)",
+    "FASTSMARTWAY_TIMEOUT_S": "read timeout in seconds (default 60)",
+    "FASTSMARTWAY_MAX_RETRIES": "retries after the first attempt (default 4)",
+}
+"""The environment variables :meth:`OpenAIChat.from_env` reads, and what each means."""
+
+DEFAULT_AZURE_API_VERSION = "2024-10-21"
+_RETRY_STATUS = {408, 409, 429}
+_KEY_PATTERN = re.compile(r"(sk-[A-Za-z0-9_\-]{6,})|(Bearer\s+\S+)")
+
+
+class _Secret:
+    """Holds the API key; shows only a mask."""
+
+    __slots__ = ("_value",)
+
+    def __init__(self, value: str | None) -> None:
+        self._value = value or None
+
+    def reveal(self) -> str | None:
+        return self._value
+
+    def __repr__(self) -> str:
+        return "'***'" if self._value else "None"
+
+    __str__ = __repr__
+
+    def __reduce__(self) -> Any:
+        raise TypeError("an API key holder cannot be pickled")
+
+
+@dataclass(frozen=True, slots=True)
+class RetryPolicy:
+    """When and how long to wait before retrying.
+
+    Attributes:
+        max_retries: retries after the first attempt (0: no retry).
+        base_delay_s: the first backoff; doubled each retry.
+        max_delay_s: cap on one backoff.
+        max_retry_after_s: cap on a server's Retry-After.
+        jitter: backoffs are drawn uniformly from ``[(1 - jitter) * d, d]``.
+    """
+
+    max_retries: int = 4
+    base_delay_s: float = 1.0
+    max_delay_s: float = 30.0
+    max_retry_after_s: float = 60.0
+    jitter: float = 0.5
+
+    def __post_init__(self) -> None:
+        if (
+            isinstance(self.max_retries, bool)
+            or not isinstance(self.max_retries, int)
+            or self.max_retries < 0
+        ):
+            raise InvalidInputError(
+                f"RetryPolicy.max_retries: expected an integer >= 0, got {self.max_retries!r}"
+            )
+        for name in ("base_delay_s", "max_delay_s", "max_retry_after_s"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise InvalidInputError(f"RetryPolicy.{name}: expected seconds >= 0, got {value!r}")
+        if not 0.0 <= self.jitter <= 1.0:
+            raise InvalidInputError(
+                f"RetryPolicy.jitter: expected a fraction in [0, 1], got {self.jitter!r}"
+            )
+
+    def backoff(self, retry: int, rng: random.Random) -> float:
+        """Seconds to wait before retry number ``retry`` (1-based), without a Retry-After."""
+        delay = min(self.max_delay_s, self.base_delay_s * 2.0 ** (retry - 1))
+        return delay * (1.0 - self.jitter * rng.random())
+
+
+def _retry_after(response: httpx.Response, now: float) -> float | None:
+    """Seconds the server asked to wait (Retry-After as seconds or an HTTP date), or None."""
+    value = response.headers.get("retry-after")
+    if value is None:
+        return None
+    value = value.strip()
+    try:
+        seconds = float(value)
+    except ValueError:
+        try:
+            when = email.utils.parsedate_to_datetime(value)
+        except (TypeError, ValueError):
+            return None
+        seconds = when.timestamp() - now
+    return max(0.0, seconds) if math.isfinite(seconds) else None
+
+
+class OpenAIChat:
+    """Chat Completions client implementing :class:`~fastsmartway.MLLM`.
+
+    Args:
+        model: the model name (OpenAI, vLLM, Ollama) or, in Azure mode, the deployment.
+        base_url: the API root, ending in ``/v1`` for OpenAI-style servers; the
+            resource endpoint in Azure mode.
+        api_key: the key; None for local servers that need none.
+        azure: Azure OpenAI mode: ``{base_url}/openai/deployments/{model}/chat/completions``
+            with ``?api-version=`` and an ``api-key`` header.
+        api_version: Azure's api-version.
+        temperature: sampling temperature (the paper: 0).
+        max_tokens: completion token limit (sent as ``max_tokens``).
+        seed: sent when given (OpenAI and vLLM honour it).
+        response_format: ``"json_schema"`` (strict structured output from the
+            decision's schema), ``"json_object"`` (JSON mode) or ``"none"``.
+        detail: the ``image_url.detail`` of every image (low / high / auto).
+        jpeg_quality: quality of encoded RGB arrays (JPEG bytes pass untouched).
+        max_image_side_px: downscale arrays whose longer side exceeds this.
+        connect_timeout_s, read_timeout_s: per request.
+        retry: the retry policy.
+        http_client: an ``httpx.Client`` to use (proxies, tests); by default the
+            client makes and owns one.
+        sleep: the function that waits between retries (tests inject a fake).
+        rng: the random source of the jitter.
+
+    Raises:
+        InvalidInputError: on a bad setting.
+    """
+
+    def __init__(
+        self,
+        model: str,
+        *,
+        base_url: str = "https://api.openai.com/v1",
+        api_key: str | None = None,
+        azure: bool = False,
+        api_version: str = DEFAULT_AZURE_API_VERSION,
+        temperature: float = 0.0,
+        max_tokens: int = 1024,
+        seed: int | None = None,
+        response_format: ResponseFormat = "json_schema",
+        detail: Detail = "low",
+        jpeg_quality: int = 85,
+        max_image_side_px: int | None = None,
+        connect_timeout_s: float = 10.0,
+        read_timeout_s: float = 60.0,
+        retry: RetryPolicy | None = None,
+        http_client: httpx.Client | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        rng: random.Random | None = None,
+    ) -> None:
+        if not isinstance(model, str) or not model.strip():
+            raise InvalidInputError(f"model: expected a model (or deployment) name, got {model!r}")
+        if not isinstance(base_url, str) or not base_url.startswith(("http://", "https://")):
+            raise InvalidInputError(f"base_url: expected an http(s) URL, got {base_url!r}")
+        if response_format not in ("json_schema", "json_object", "none"):
+            raise InvalidInputError(
+                f"response_format: expected 'json_schema', 'json_object' or 'none', got {response_format!r}"
+            )
+        if detail not in ("low", "high", "auto"):
+            raise InvalidInputError(f"detail: expected 'low', 'high' or 'auto', got {detail!r}")
+        if isinstance(max_tokens, bool) or not isinstance(max_tokens, int) or max_tokens < 1:
+            raise InvalidInputError(f"max_tokens: expected a positive integer, got {max_tokens!r}")
+        if not isinstance(temperature, (int, float)) or not 0.0 <= temperature <= 2.0:
+            raise InvalidInputError(
+                f"temperature: expected a number in [0, 2], got {temperature!r}"
+            )
+        for name, value in (
+            ("connect_timeout_s", connect_timeout_s),
+            ("read_timeout_s", read_timeout_s),
+        ):
+            if not isinstance(value, (int, float)) or not value > 0:
+                raise InvalidInputError(f"{name}: expected seconds > 0, got {value!r}")
+        if (
+            isinstance(jpeg_quality, bool)
+            or not isinstance(jpeg_quality, int)
+            or not 1 <= jpeg_quality <= 95
+        ):
+            raise InvalidInputError(
+                f"jpeg_quality: expected an integer in 1..95, got {jpeg_quality!r}"
+            )
+        if max_image_side_px is not None and (
+            isinstance(max_image_side_px, bool)
+            or not isinstance(max_image_side_px, int)
+            or max_image_side_px < 1
+        ):
+            raise InvalidInputError(
+                f"max_image_side_px: expected a positive integer or None, got {max_image_side_px!r}"
+            )
+        self.model = model
+        self.base_url = base_url.rstrip("/")
+        self.azure = bool(azure)
+        self.api_version = api_version
+        self.temperature = float(temperature)
+        self.max_tokens = max_tokens
+        self.seed = seed
+        self.response_format: ResponseFormat = response_format
+        self.detail: Detail = detail
+        self.jpeg_quality = jpeg_quality
+        self.max_image_side_px = max_image_side_px
+        self.retry = RetryPolicy() if retry is None else retry
+        self._key = _Secret(api_key)
+        self._timeout = httpx.Timeout(read_timeout_s, connect=connect_timeout_s)
+        self._owns_client = http_client is None
+        self._http = httpx.Client(timeout=self._timeout) if http_client is None else http_client
+        self._sleep = sleep
+        self._rng = rng if rng is not None else random.Random()
+        self._lock = threading.Lock()
+        self._usage = Usage()
+        self._requests = 0
+        self._completions = 0
+
+    # -- construction ----------------------------------------------------------------
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None, **overrides: Any) -> OpenAIChat:
+        """A client configured from environment variables (:data:`ENVIRONMENT`).
+
+        Azure mode when ``AZURE_OPENAI_ENDPOINT`` is set. Keyword arguments
+        override the environment.
+
+        Raises:
+            InvalidInputError: no model named, or a malformed number.
+        """
+        env = os.environ if environ is None else environ
+        kwargs: dict[str, Any] = {}
+        if env.get("AZURE_OPENAI_ENDPOINT"):
+            kwargs.update(
+                azure=True,
+                base_url=env["AZURE_OPENAI_ENDPOINT"],
+                api_key=env.get("AZURE_OPENAI_API_KEY") or env.get("OPENAI_API_KEY"),
+                api_version=env.get("OPENAI_API_VERSION", DEFAULT_AZURE_API_VERSION),
+            )
+        else:
+            if env.get("OPENAI_BASE_URL"):
+                kwargs["base_url"] = env["OPENAI_BASE_URL"]
+            if env.get("OPENAI_API_KEY"):
+                kwargs["api_key"] = env["OPENAI_API_KEY"]
+        for variable, name, kind in (
+            ("FASTSMARTWAY_RESPONSE_FORMAT", "response_format", str),
+            ("FASTSMARTWAY_IMAGE_DETAIL", "detail", str),
+            ("FASTSMARTWAY_MAX_TOKENS", "max_tokens", int),
+            ("FASTSMARTWAY_TIMEOUT_S", "read_timeout_s", float),
+        ):
+            if env.get(variable):
+                try:
+                    kwargs[name] = kind(env[variable])
+                except ValueError as err:
+                    raise InvalidInputError(
+                        f"{variable}: expected a {kind.__name__}, got {env[variable]!r}"
+                    ) from err
+        if env.get("FASTSMARTWAY_MAX_RETRIES"):
+            try:
+                kwargs["retry"] = RetryPolicy(max_retries=int(env["FASTSMARTWAY_MAX_RETRIES"]))
+            except ValueError as err:
+                raise InvalidInputError(
+                    f"FASTSMARTWAY_MAX_RETRIES: expected an integer, got {env['FASTSMARTWAY_MAX_RETRIES']!r}"
+                ) from err
+        model = overrides.pop("model", None) or env.get("FASTSMARTWAY_MODEL")
+        if not model:
+            raise InvalidInputError(
+                "FASTSMARTWAY_MODEL: expected the model (or Azure deployment) name, got nothing"
+            )
+        kwargs.update(overrides)
+        return cls(model, **kwargs)
+
+    def close(self) -> None:
+        """Close the HTTP client if this object made it."""
+        if self._owns_client:
+            self._http.close()
+
+    def __enter__(self) -> OpenAIChat:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        mode = ", azure=True" if self.azure else ""
+        return f"OpenAIChat(model={self.model!r}, base_url={self.base_url!r}, api_key={self._key!r}{mode})"
+
+    # -- accounting ----------------------------------------------------------------------
+
+    @property
+    def usage(self) -> Usage:
+        """Tokens reported over every completion of this client (for cost tracking)."""
+        with self._lock:
+            return self._usage
+
+    @property
+    def requests(self) -> int:
+        """HTTP requests sent, retries included."""
+        with self._lock:
+            return self._requests
+
+    # -- the request ---------------------------------------------------------------------
+
+    @property
+    def url(self) -> str:
+        if self.azure:
+            return f"{self.base_url}/openai/deployments/{self.model}/chat/completions"
+        return f"{self.base_url}/chat/completions"
+
+    def _headers(self) -> dict[str, str]:
+        headers = {"Content-Type": "application/json"}
+        key = self._key.reveal()
+        if key:
+            if self.azure:
+                headers["api-key"] = key
+            else:
+                headers["Authorization"] = f"Bearer {key}"
+        return headers
+
+    def messages(self, prompt: Prompt) -> list[dict[str, Any]]:
+        """The ``messages`` array for ``prompt``: text parts and JPEG data-URL image parts."""
+        if not isinstance(prompt, Prompt):
+            raise InvalidInputError(f"prompt: expected a Prompt, got {type(prompt).__name__}")
+        out: list[dict[str, Any]] = []
+        for message in prompt.messages:
+            if message.role != "user" or not message.images:
+                out.append({"role": message.role, "content": message.text})
+                continue
+            content: list[dict[str, Any]] = []
+            for part in message.parts:
+                if isinstance(part, TextPart):
+                    if content and content[-1]["type"] == "text":
+                        content[-1]["text"] += part.text
+                    elif part.text:
+                        content.append({"type": "text", "text": part.text})
+                else:
+                    assert isinstance(part, ImagePart)
+                    jpeg = encode_jpeg(
+                        part.image, quality=self.jpeg_quality, max_side_px=self.max_image_side_px
+                    )
+                    url = "data:image/jpeg;base64," + base64.b64encode(jpeg).decode("ascii")
+                    content.append(
+                        {"type": "image_url", "image_url": {"url": url, "detail": self.detail}}
+                    )
+            out.append({"role": "user", "content": content})
+        return out
+
+    def request_body(
+        self, prompt: Prompt, response_schema: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
+        """The JSON body :meth:`complete` sends."""
+        body: dict[str, Any] = {
+            "messages": self.messages(prompt),
+            "temperature": self.temperature,
+            "max_tokens": self.max_tokens,
+        }
+        if not self.azure:
+            body = {"model": self.model, **body}
+        if self.seed is not None:
+            body["seed"] = self.seed
+        if self.response_format == "json_schema" and response_schema is not None:
+            body["response_format"] = {"type": "json_schema", "json_schema": dict(response_schema)}
+        elif self.response_format == "json_object" or (
+            self.response_format == "json_schema" and response_schema is None
+        ):
+            body["response_format"] = {"type": "json_object"}
+        return body
+
+    def complete(
+        self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
+    ) -> Completion:
+        """Send ``prompt`` and return the first choice.
+
+        Raises:
+            AuthenticationError, RequestRejectedError: at once (never retried).
+            BadResponseError: the body is not a usable completion.
+            RetriesExhaustedError: every attempt hit a retryable error
+                (timeout, connection, 408, 409, 429, 5xx).
+        """
+        body = self.request_body(prompt, response_schema)
+        params = {"api-version": self.api_version} if self.azure else None
+        attempts = self.retry.max_retries + 1
+        last: MLLMError | None = None
+        for attempt in range(1, attempts + 1):
+            with self._lock:
+                self._requests += 1
+            try:
+                response = self._http.post(
+                    self.url,
+                    json=body,
+                    headers=self._headers(),
+                    params=params,
+                    timeout=self._timeout,
+                )
+            except httpx.TimeoutException as err:
+                last = MLLMTimeoutError(
+                    f"{type(err).__name__} after the configured timeout calling {self.url}"
+                )
+                last.__cause__ = err
+                wait = self.retry.backoff(attempt, self._rng)
+            except httpx.TransportError as err:  # refused, reset, cut off mid-response
+                last = MLLMConnectionError(f"{type(err).__name__}: {self._redact(str(err))}")
+                last.__cause__ = err
+                wait = self.retry.backoff(attempt, self._rng)
+            else:
+                status = response.status_code
+                if status < 400:
+                    return self._completion(response)
+                error = self._status_error(response)
+                if not isinstance(error, (RateLimitError, ServerError)):
+                    raise error
+                last = error
+                asked = _retry_after(response, time.time())
+                if asked is not None:
+                    wait = min(asked, self.retry.max_retry_after_s)
+                else:
+                    wait = self.retry.backoff(attempt, self._rng)
+            log.warning("attempt %d of %d failed: %s", attempt, attempts, last)
+            if attempt < attempts:
+                self._sleep(wait)
+        assert last is not None
+        raise RetriesExhaustedError(attempts, last) from last
+
+    # -- responses -----------------------------------------------------------------------
+
+    def _redact(self, text: str) -> str:
+        key = self._key.reveal()
+        if key:
+            text = text.replace(key, "[redacted]")
+        return _KEY_PATTERN.sub("[redacted]", text)
+
+    def _excerpt(self, text: str, limit: int = 300) -> str:
+        text = self._redact(text.replace("\n", " "))
+        return text if len(text) <= limit else text[:limit] + "..."
+
+    def _status_error(self, response: httpx.Response) -> MLLMError:
+        status = response.status_code
+        try:
+            detail = response.json().get("error", {})
+            message = detail.get("message") if isinstance(detail, dict) else str(detail)
+        except (ValueError, AttributeError):
+            message = None
+        text = self._excerpt(message or response.text or response.reason_phrase)
+        where = f"HTTP {status} from {self.url}"
+        if status in (401, 403):
+            return AuthenticationError(
+                f"{where}: {text} (check the API key and its access to {self.model!r})", status
+            )
+        if status == 429:
+            return RateLimitError(f"{where}: {text}", status)
+        if status in _RETRY_STATUS or status >= 500:
+            return ServerError(f"{where}: {text}", status)
+        return RequestRejectedError(f"{where}: {text}", status)
+
+    def _completion(self, response: httpx.Response) -> Completion:
+        raw = response.text
+        try:
+            data = json.loads(raw)
+        except ValueError as err:
+            raise BadResponseError(f"the body is not JSON: {self._excerpt(raw)!r}") from err
+        try:
+            choice = data["choices"][0]
+            message = choice["message"]
+        except (KeyError, IndexError, TypeError) as err:
+            raise BadResponseError(
+                f"no choices[0].message in the body: {self._excerpt(raw)!r}"
+            ) from err
+        finish = choice.get("finish_reason")
+        refusal = message.get("refusal") if isinstance(message, dict) else None
+        if refusal:
+            raise BadResponseError(f"the model refused: {self._excerpt(str(refusal))!r}")
+        if finish == "length":
+            raise BadResponseError(
+                f"the reply was cut off at max_tokens={self.max_tokens} (finish_reason 'length'): "
+                f"{self._excerpt(str(message.get('content')))!r}"
+            )
+        if finish == "content_filter":
+            raise BadResponseError("the reply was withheld by the server's content filter")
+        content = message.get("content") if isinstance(message, dict) else None
+        if not isinstance(content, str) or not content.strip():
+            raise BadResponseError(
+                f"the reply has no text content (content={content!r}, finish_reason={finish!r})"
+            )
+        usage = None
+        reported = data.get("usage")
+        if isinstance(reported, dict):
+            try:
+                prompt_tokens = int(reported.get("prompt_tokens") or 0)
+                completion_tokens = int(reported.get("completion_tokens") or 0)
+                total = int(reported.get("total_tokens") or prompt_tokens + completion_tokens)
+                usage = Usage(prompt_tokens, completion_tokens, total)
+            except (TypeError, ValueError):
+                usage = None
+        with self._lock:
+            self._completions += 1
+            if usage is not None:
+                self._usage = self._usage + usage
+        return Completion(content, str(data.get("model") or self.model), usage, finish)

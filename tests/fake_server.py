@@ -1,0 +1,122 @@
+"""A scripted Chat Completions server on 127.0.0.1 (real sockets, an ephemeral port) for client tests."""
+
+from __future__ import annotations
+
+import json
+import socket
+import struct
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from urllib.parse import parse_qs, urlsplit
+
+
+def completion(
+    content="{}", *, finish_reason="stop", usage=(10, 5, 15), model="fake-model", refusal=None
+):
+    """A Chat Completions response body."""
+    message = {"role": "assistant", "content": content}
+    if refusal is not None:
+        message["refusal"] = refusal
+    body = {
+        "id": "chatcmpl-1",
+        "object": "chat.completion",
+        "model": model,
+        "choices": [{"index": 0, "message": message, "finish_reason": finish_reason}],
+    }
+    if usage is not None:
+        body["usage"] = dict(
+            zip(("prompt_tokens", "completion_tokens", "total_tokens"), usage, strict=True)
+        )
+    return body
+
+
+class FakeServer:
+    """Answers POSTs from a script of actions; records every request.
+
+    Actions: ``("json", status, body, headers)``, ``("raw", status, bytes, headers)``,
+    ``("sleep", seconds, action)``, ``("reset",)`` (half a body, then a TCP reset).
+    An empty script answers 500.
+    """
+
+    def __init__(self, script=()):
+        self.script = list(script)
+        self.requests = []
+        self.default = None
+        self._lock = threading.Lock()
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def log_message(self, *args):
+                pass
+
+            def do_POST(self):
+                length = int(self.headers.get("Content-Length", 0))
+                raw = self.rfile.read(length)
+                parts = urlsplit(self.path)
+                with server._lock:
+                    server.requests.append(
+                        {
+                            "path": parts.path,
+                            "query": parse_qs(parts.query),
+                            "headers": dict(self.headers.items()),
+                            "body": json.loads(raw) if raw else None,
+                        }
+                    )
+                    action = server.script.pop(0) if server.script else server.default
+                if action is None:
+                    action = ("json", 500, {"error": {"message": "script exhausted"}}, {})
+                self.act(action)
+
+            def act(self, action):
+                kind = action[0]
+                if kind == "sleep":
+                    time.sleep(action[1])
+                    return self.act(action[2])
+                if kind == "reset":
+                    self.send_response(200)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", "1000")
+                    self.end_headers()
+                    self.wfile.write(b'{"choices": [')
+                    self.wfile.flush()
+                    self.connection.setsockopt(
+                        socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
+                    )
+                    self.connection.close()
+                    self.close_connection = True
+                    return None
+                status, payload, headers = action[1], action[2], action[3]
+                data = payload if kind == "raw" else json.dumps(payload).encode()
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                for key, value in headers.items():
+                    self.send_header(key, value)
+                self.end_headers()
+                self.wfile.write(data)
+                return None
+
+        class Server(ThreadingHTTPServer):
+            daemon_threads = True
+
+            def handle_error(self, request, client_address):
+                pass  # a client that timed out closed its end: expected in these tests
+
+        self.httpd = Server(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    @property
+    def url(self):
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self.thread.join(timeout=5)
