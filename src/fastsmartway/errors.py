@@ -17,6 +17,7 @@
     │   ├── RetriesExhaustedError             every attempt failed: .attempts, .last_error
     │   └── ReplayMissError                   a replayed run met a prompt it never recorded
     ├── NavigationError                       the navigator was used out of order
+    ├── DatasetError                          an episode or ground-truth file is malformed
     └── TraceError                            a trace file is malformed
 
 Every exception the package raises on purpose derives from
@@ -32,6 +33,7 @@ from collections.abc import Sequence
 __all__ = [
     "AuthenticationError",
     "BadResponseError",
+    "DatasetError",
     "DecisionParseError",
     "FastSmartWayError",
     "InvalidInputError",
@@ -154,3 +156,7 @@ class NavigationError(FastSmartWayError):
 
 class TraceError(FastSmartWayError):
     """A trace file is malformed (not a fastsmartway trace, or a damaged line before the last)."""
+
+
+class DatasetError(FastSmartWayError):
+    """An episode or ground-truth file is malformed; the message names the file, episode and key."""

@@ -1,0 +1,430 @@
+"""Evaluation: run episodes concurrently through any ``concurrent.futures.Executor`` and report
+VLN-CE's metrics as the paper's Table II prints them.
+
+``evaluate(episodes, make_environment, make_navigator)`` runs every episode
+(``runs`` times), streams one JSON row per finished episode to a results file
+(so an interrupted run resumes where it stopped), and returns a
+:class:`Report` with per-episode rows, the aggregate (mean, and standard
+deviation across runs), the per-step latency breakdown and token usage.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import math
+import os
+import statistics
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any, Literal, Protocol, runtime_checkable
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from . import metrics
+from .errors import InvalidInputError
+from .navigator import Navigator
+from .protocols import Robot, Sensor
+from .r2r import Episode
+
+__all__ = ["Environment", "EpisodeRow", "Report", "evaluate", "run_episode"]
+
+Vec3 = tuple[float, float, float]
+DistanceKind = Literal["geodesic", "euclidean"]
+PERCENT = ("success", "spl", "ndtw", "sdtw", "oracle_success")
+METRES = ("navigation_error", "path_length")
+
+
+@runtime_checkable
+class Environment(Protocol):
+    """One episode at a time: a simulator, or a real building with a position tracker.
+
+    ``reset(episode)`` places the agent at the episode's start; ``sensor`` and
+    ``robot`` are what the navigator drives; ``position()`` is the agent's
+    position in the episode's coordinates (habitat coordinates for R2R-CE),
+    read after every step; ``geodesic_distance(a, b)`` is the shortest
+    walkable distance between two positions (metres).
+    """
+
+    @property
+    def sensor(self) -> Sensor: ...
+
+    @property
+    def robot(self) -> Robot: ...
+
+    def reset(self, episode: Episode) -> None: ...
+
+    def position(self) -> Vec3: ...
+
+    def geodesic_distance(self, a: Vec3, b: Vec3) -> float: ...
+
+
+class EpisodeRow(BaseModel):
+    """One run of one episode: its metrics, or the error that stopped it."""
+
+    model_config = ConfigDict(frozen=True)
+
+    episode_id: str
+    run: int = 0
+    scene: str = ""
+    error: str | None = None
+    success: float | None = None
+    spl: float | None = None
+    ndtw: float | None = None
+    sdtw: float | None = None
+    oracle_success: float | None = None
+    navigation_error: float | None = None
+    path_length: float | None = None
+    start_goal_distance: float | None = None
+    stop_called: bool = False
+    done_reason: str | None = None
+    steps: int = 0
+    decisions: int = 0
+    perception_s: float = 0.0
+    inference_s: float = 0.0
+    step_total_s: float = 0.0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    total_tokens: int = 0
+    distance: DistanceKind = "geodesic"
+    positions: list[list[float]] = Field(default_factory=list)
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return (self.episode_id, self.run)
+
+
+def _distance(env: Environment, kind: DistanceKind) -> Callable[[Any, Any], float]:
+    if kind == "euclidean":
+        return metrics.euclidean_distance
+    return lambda a, b: float(env.geodesic_distance(tuple(a), tuple(b)))
+
+
+def run_episode(
+    episode: Episode,
+    make_environment: Callable[[], Environment],
+    make_navigator: Callable[[Environment], Navigator],
+    *,
+    run: int = 0,
+    distance: DistanceKind = "geodesic",
+    success_distance: float = metrics.SUCCESS_DISTANCE_M,
+    require_stop: bool = True,
+    inclusive: bool = False,
+) -> EpisodeRow:
+    """Run one episode and measure it. Any exception becomes the row's ``error``."""
+    base = {
+        "episode_id": str(episode.episode_id),
+        "run": run,
+        "scene": episode.scene_id,
+        "distance": distance,
+    }
+    positions: list[Vec3] = []
+    try:
+        env = make_environment()
+        env.reset(episode)
+        navigator = make_navigator(env)
+        navigator.reset(episode.instruction)
+        positions.append(tuple(env.position()))  # type: ignore[arg-type]
+        while not navigator.done:
+            navigator.step()
+            positions.append(tuple(env.position()))  # type: ignore[arg-type]
+        result = navigator.result()
+        navigator.close()
+        measure = _distance(env, distance)
+        goal = episode.goal_position
+        ne = metrics.navigation_error(positions[-1], goal, measure)
+        sr = metrics.success(
+            ne,
+            result.stop_called,
+            success_distance=success_distance,
+            require_stop=require_stop,
+            inclusive=inclusive,
+        )
+        tl = metrics.path_length(positions)
+        if distance == "geodesic" and episode.geodesic_distance is not None:
+            d0 = episode.geodesic_distance
+        else:
+            d0 = float(measure(episode.start_position, goal))
+        reference = episode.gt_locations or episode.reference_path
+        ndtw = metrics.ndtw(positions, reference, success_distance=success_distance)
+        steps = max(1, len(result.records))
+        return EpisodeRow(
+            **base,
+            success=sr,
+            spl=metrics.spl(sr, d0, tl),
+            ndtw=ndtw,
+            sdtw=metrics.sdtw(sr, ndtw),
+            oracle_success=metrics.oracle_success(
+                positions, goal, measure, success_distance=success_distance, inclusive=inclusive
+            ),
+            navigation_error=ne,
+            path_length=tl,
+            start_goal_distance=d0,
+            stop_called=result.stop_called,
+            done_reason=result.done_reason,
+            steps=len(result.records),
+            decisions=result.decisions,
+            perception_s=sum(r.timings.perception for r in result.records) / steps,
+            inference_s=sum(r.timings.inference for r in result.records) / steps,
+            step_total_s=sum(r.timings.total for r in result.records) / steps,
+            prompt_tokens=result.usage.prompt_tokens,
+            completion_tokens=result.usage.completion_tokens,
+            total_tokens=result.usage.total_tokens,
+            positions=[list(p) for p in positions],
+        )
+    except Exception as err:  # one failing episode never stops the others; recorded in its row
+        summary = "".join(traceback.format_exception_only(type(err), err)).strip()
+        return EpisodeRow(**base, error=summary, positions=[list(p) for p in positions])
+
+
+class Report(BaseModel):
+    """Per-episode rows and their aggregate.
+
+    ``aggregate`` holds, per metric, ``mean`` (the mean over runs of each run's
+    mean over its finished episodes) and ``std`` (sample standard deviation
+    across runs; 0 for one run). SR, SPL, nDTW, SDTW and OSR are fractions
+    here; :meth:`markdown` prints them x100 as the paper does.
+    """
+
+    model_config = ConfigDict(frozen=True)
+
+    rows: list[EpisodeRow]
+    runs: int
+    episodes: int
+    finished: int
+    errors: int
+    distance: DistanceKind
+    success_distance: float
+    require_stop: bool
+    comparison: Literal["<", "<="] = "<"
+    aggregate: dict[str, dict[str, float]]
+    latency_s: dict[str, float]
+    tokens: dict[str, float]
+
+    @classmethod
+    def from_rows(
+        cls,
+        rows: Sequence[EpisodeRow],
+        *,
+        distance: DistanceKind,
+        success_distance: float,
+        require_stop: bool,
+        inclusive: bool = False,
+    ) -> Report:
+        ok = [r for r in rows if r.error is None]
+        runs = sorted({r.run for r in rows}) or [0]
+        aggregate: dict[str, dict[str, float]] = {}
+        for name in PERCENT + METRES:
+            per_run = []
+            for run in runs:
+                values = [getattr(r, name) for r in ok if r.run == run]
+                if values:
+                    per_run.append(statistics.fmean(values))
+            if per_run:
+                std = statistics.stdev(per_run) if len(per_run) > 1 else 0.0
+                aggregate[name] = {"mean": statistics.fmean(per_run), "std": std}
+        steps = sum(r.steps for r in ok)
+
+        def per_step(field: str) -> float:
+            return sum(getattr(r, field) * r.steps for r in ok) / steps if steps else 0.0
+
+        latency = {
+            "perception_per_step": per_step("perception_s"),
+            "inference_per_step": per_step("inference_s"),
+            "total_per_step": per_step("step_total_s"),
+            "steps_per_episode": steps / len(ok) if ok else 0.0,
+        }
+        tokens = {
+            "prompt": float(sum(r.prompt_tokens for r in ok)),
+            "completion": float(sum(r.completion_tokens for r in ok)),
+            "total": float(sum(r.total_tokens for r in ok)),
+            "per_episode": sum(r.total_tokens for r in ok) / len(ok) if ok else 0.0,
+        }
+        return cls(
+            rows=list(rows),
+            runs=len(runs),
+            episodes=len({r.episode_id for r in rows}),
+            finished=len(ok),
+            errors=len(rows) - len(ok),
+            distance=distance,
+            success_distance=success_distance,
+            require_stop=require_stop,
+            comparison="<=" if inclusive else "<",
+            aggregate=aggregate,
+            latency_s=latency,
+            tokens=tokens,
+        )
+
+    def markdown(self) -> str:
+        """The aggregate as a Markdown table (SR, SPL, nDTW, SDTW, OSR x100; NE, TL in metres)."""
+        labels = {
+            "success": "SR", "spl": "SPL", "ndtw": "nDTW", "sdtw": "SDTW", "oracle_success": "OSR",
+            "navigation_error": "NE (m)", "path_length": "TL (m)",
+        }  # fmt: skip
+        lines = [
+            f"Episodes: {self.episodes} x {self.runs} run(s); finished {self.finished}, errors {self.errors}. "
+            f"Distance to goal: {self.distance}; success: NE {self.comparison} {self.success_distance:g} m"
+            f"{' and stop called' if self.require_stop else ''}.",
+            "",
+            "| metric | " + ("mean ± std" if self.runs > 1 else "value") + " |",
+            "|---|---|",
+        ]
+        for name, label in labels.items():
+            if name not in self.aggregate:
+                continue
+            scale = 100.0 if name in PERCENT else 1.0
+            mean, std = self.aggregate[name]["mean"] * scale, self.aggregate[name]["std"] * scale
+            value = f"{mean:.2f} ± {std:.2f}" if self.runs > 1 else f"{mean:.2f}"
+            lines.append(f"| {label} | {value} |")
+        lat = self.latency_s
+        lines += [
+            "",
+            "| per step | seconds |",
+            "|---|---|",
+            f"| perception | {lat['perception_per_step']:.3f} |",
+            f"| inference | {lat['inference_per_step']:.3f} |",
+            f"| total | {lat['total_per_step']:.3f} |",
+            "",
+            f"Steps per episode: {lat['steps_per_episode']:.1f}. Tokens: {self.tokens['total']:.0f} in all, "
+            f"{self.tokens['per_episode']:.0f} per episode.",
+        ]
+        return "\n".join(lines) + "\n"
+
+    def write(self, folder: str | os.PathLike[str], stem: str = "report") -> tuple[Path, Path]:
+        """Write ``{stem}.json`` and ``{stem}.md`` into ``folder``; returns both paths."""
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        json_path, md_path = out / f"{stem}.json", out / f"{stem}.md"
+        json_path.write_text(self.model_dump_json(indent=2), encoding="utf-8")
+        md_path.write_text(self.markdown(), encoding="utf-8")
+        return json_path, md_path
+
+
+def _read_rows(path: Path) -> list[EpisodeRow]:
+    rows: list[EpisodeRow] = []
+    if not path.exists():
+        return rows
+    lines = path.read_text(encoding="utf-8").splitlines()
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(EpisodeRow.model_validate_json(line))
+        except ValueError:
+            if number == len(lines):
+                break  # a row cut off by the interruption: that episode runs again
+            raise
+    return rows
+
+
+def evaluate(
+    episodes: Iterable[Episode],
+    make_environment: Callable[[], Environment],
+    make_navigator: Callable[[Environment], Navigator],
+    executor: concurrent.futures.Executor | None = None,
+    *,
+    runs: int = 1,
+    workers: int = 4,
+    results_path: str | os.PathLike[str] | None = None,
+    distance: DistanceKind = "geodesic",
+    success_distance: float = metrics.SUCCESS_DISTANCE_M,
+    require_stop: bool = True,
+    inclusive: bool = False,
+    progress: bool = True,
+) -> Report:
+    """Run ``episodes`` (``runs`` times each) and report their metrics.
+
+    Args:
+        episodes: the episodes (``load_r2r_ce(...)`` or the simulator's).
+        make_environment: builds a fresh :class:`Environment` (called once per
+            episode run, in the worker). Must be picklable for a process pool.
+        make_navigator: builds the :class:`Navigator` for an environment
+            (``Navigator(mllm, env.sensor, env.robot, ...)``).
+        executor: any ``concurrent.futures.Executor`` (Dask's
+            ``Client.get_executor()``, a ``ProcessPoolExecutor``, ...); a
+            thread pool of ``workers`` threads when None.
+        runs: repeated runs of every episode (the paper: four).
+        results_path: a JSONL file that receives each row as it finishes; when
+            it exists, rows already there without an error are kept and
+            their episodes are skipped (resume).
+        distance: ``"geodesic"`` (the environment's) or ``"euclidean"``
+            (explicit fallback; recorded in the report).
+        success_distance, require_stop, inclusive: the success rule
+            (VLN-CE: 3.0 m, stop required, strict ``<``).
+        progress: show a tqdm progress bar with the running SR.
+
+    Raises:
+        InvalidInputError: bad arguments (no episodes, runs < 1, an unknown distance).
+    """
+    todo_episodes = list(episodes)
+    if not todo_episodes:
+        raise InvalidInputError("episodes: expected at least one episode, got none")
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise InvalidInputError(f"runs: expected a positive integer, got {runs!r}")
+    if distance not in ("geodesic", "euclidean"):
+        raise InvalidInputError(f"distance: expected 'geodesic' or 'euclidean', got {distance!r}")
+    path = Path(results_path) if results_path is not None else None
+    done: dict[tuple[str, int], EpisodeRow] = {}
+    if path is not None:
+        for row in _read_rows(path):
+            if row.error is None:
+                done[row.key] = row
+    jobs = [
+        (e, r) for r in range(runs) for e in todo_episodes if (str(e.episode_id), r) not in done
+    ]
+    rows: dict[tuple[str, int], EpisodeRow] = dict(done)
+    own = executor is None
+    pool = (
+        concurrent.futures.ThreadPoolExecutor(max_workers=workers) if executor is None else executor
+    )
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs) + len(done), initial=len(done), unit="episode", desc="evaluate")
+    handle = path.open("a", encoding="utf-8") if path is not None else None
+    try:
+        futures = [
+            pool.submit(
+                run_episode,
+                episode,
+                make_environment,
+                make_navigator,
+                run=run,
+                distance=distance,
+                success_distance=success_distance,
+                require_stop=require_stop,
+                inclusive=inclusive,
+            )
+            for episode, run in jobs
+        ]
+        for future in concurrent.futures.as_completed(futures):
+            row = future.result()
+            rows[row.key] = row
+            if handle is not None:
+                handle.write(row.model_dump_json() + "\n")
+                handle.flush()
+            if bar is not None:
+                finished = [r.success for r in rows.values() if r.success is not None]
+                sr = 100.0 * sum(finished) / len(finished) if finished else math.nan
+                bar.set_postfix(SR=f"{sr:.1f}", errors=sum(1 for r in rows.values() if r.error))
+                bar.update(1)
+    finally:
+        if handle is not None:
+            handle.close()
+        if bar is not None:
+            bar.close()
+        if own:
+            pool.shutdown(wait=True)
+    order = {
+        (str(e.episode_id), r): i
+        for i, (e, r) in enumerate((e, r) for r in range(runs) for e in todo_episodes)
+    }
+    ordered = sorted(rows.values(), key=lambda r: order.get(r.key, len(order)))
+    return Report.from_rows(
+        ordered,
+        distance=distance,
+        success_distance=success_distance,
+        require_stop=require_stop,
+        inclusive=inclusive,
+    )

@@ -1,0 +1,268 @@
+"""R2R-CE episodes (VLN-CE's format) and habitat coordinates.
+
+Habitat is y up, forward -z, right +x; rotations are quaternions
+``[x, y, z, w]``. The package's world frame for R2R-CE is REP-103-like:
+``X = -z_habitat`` (forward at zero yaw), ``Y = -x_habitat`` (left),
+``Z = y_habitat`` (up); a yaw is counter-clockwise about Z, so a habitat
+rotation by ``theta`` about +y is world yaw ``theta``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import DatasetError
+
+__all__ = [
+    "Episode",
+    "habitat_forward",
+    "habitat_to_world",
+    "habitat_yaw_deg",
+    "load_r2r_ce",
+    "world_to_habitat",
+    "yaw_to_habitat_rotation",
+]
+
+Vec3 = tuple[float, float, float]
+
+
+def _rotate(quaternion_xyzw: Sequence[float], vector: Sequence[float]) -> Vec3:
+    """``q v q*`` for a unit quaternion ``[x, y, z, w]``."""
+    x, y, z, w = (float(c) for c in quaternion_xyzw)
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not norm:
+        raise ValueError("zero quaternion")
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    vx, vy, vz = (float(c) for c in vector)
+    # t = 2 * (q_vec x v); v' = v + w * t + q_vec x t
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
+
+
+def habitat_forward(rotation_xyzw: Sequence[float]) -> Vec3:
+    """The agent's forward direction in habitat coordinates: the rotated -z axis."""
+    return _rotate(rotation_xyzw, (0.0, 0.0, -1.0))
+
+
+def habitat_yaw_deg(rotation_xyzw: Sequence[float]) -> float:
+    """The world-frame yaw (degrees, CCW about up, in (-180, 180]) of a habitat rotation."""
+    fx, _, fz = habitat_forward(rotation_xyzw)
+    yaw = math.degrees(math.atan2(-fx, -fz))
+    return 180.0 if yaw == -180.0 else yaw
+
+
+def yaw_to_habitat_rotation(yaw_deg: float) -> tuple[float, float, float, float]:
+    """The habitat quaternion ``[x, y, z, w]`` of a world yaw (a rotation about +y)."""
+    half = math.radians(yaw_deg) / 2.0
+    return (0.0, math.sin(half), 0.0, math.cos(half))
+
+
+def habitat_to_world(position: Sequence[float]) -> Vec3:
+    """Habitat ``(x, y, z)`` to world ``(X, Y, Z) = (-z, -x, y)``."""
+    x, y, z = (float(c) for c in position)
+    return (-z, -x, y)
+
+
+def world_to_habitat(position: Sequence[float]) -> Vec3:
+    """World ``(X, Y, Z)`` to habitat ``(x, y, z) = (-Y, Z, -X)``."""
+    wx, wy, wz = (float(c) for c in position)
+    return (-wy, wz, -wx)
+
+
+@dataclass(frozen=True, slots=True)
+class Episode:
+    """One R2R-CE episode, positions in habitat coordinates.
+
+    Attributes:
+        episode_id: VLN-CE's id (an int in R2R-CE).
+        scene_id: e.g. ``"mp3d/x8F5xyUWy9e/x8F5xyUWy9e.glb"``.
+        start_position, start_rotation: habitat position and ``[x, y, z, w]`` quaternion.
+        goal_position, goal_radius: the goal and its success radius.
+        reference_path: the sparse R2R waypoints.
+        instruction: the instruction text.
+        geodesic_distance: start-goal geodesic distance from the episode's ``info``, or None.
+        gt_locations: the dense ground-truth locations (nDTW's reference), or None.
+        trajectory_id: R2R's path id, when present.
+    """
+
+    episode_id: int | str
+    scene_id: str
+    start_position: Vec3
+    start_rotation: tuple[float, float, float, float]
+    goal_position: Vec3
+    goal_radius: float | None
+    reference_path: tuple[Vec3, ...]
+    instruction: str
+    geodesic_distance: float | None = None
+    gt_locations: tuple[Vec3, ...] | None = None
+    trajectory_id: int | None = None
+
+    @property
+    def scene_name(self) -> str:
+        """The scene's short name, e.g. ``"x8F5xyUWy9e"``."""
+        return Path(self.scene_id).stem
+
+    @property
+    def start_yaw_deg(self) -> float:
+        """The start heading as a world yaw (see the module docstring)."""
+        return habitat_yaw_deg(self.start_rotation)
+
+
+def _read_json(path: str | os.PathLike[str]) -> Any:
+    file = Path(path)
+    try:
+        if file.suffix == ".gz":
+            with gzip.open(file, "rt", encoding="utf-8") as handle:
+                return json.load(handle)
+        return json.loads(file.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise DatasetError(f"{file}: cannot read: {err}") from err
+    except (json.JSONDecodeError, UnicodeDecodeError, EOFError, gzip.BadGzipFile) as err:
+        raise DatasetError(f"{file}: not a JSON file: {err}") from err
+
+
+class _Fields:
+    def __init__(self, file: Path, where: str, obj: Any) -> None:
+        self.file, self.where, self.obj = file, where, obj
+        if not isinstance(obj, dict):
+            self.fail("", f"expected an object, got {type(obj).__name__}")
+
+    def fail(self, key: str, message: str) -> None:
+        at = f"{self.where}, key {key!r}" if key else self.where
+        raise DatasetError(f"{self.file}: {at}: {message}")
+
+    def get(self, key: str, kind: type | tuple[type, ...], optional: bool = False) -> Any:
+        if key not in self.obj:
+            if optional:
+                return None
+            self.fail(key, "missing")
+        value = self.obj[key]
+        if isinstance(value, bool) or not isinstance(value, kind):
+            names = (
+                kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+            )
+            self.fail(key, f"expected {names}, got {type(value).__name__}")
+        return value
+
+    def vector(self, key: str, size: int, value: Any = None) -> tuple[float, ...]:
+        value = self.get(key, list) if value is None else value
+        if (
+            not isinstance(value, list)
+            or len(value) != size
+            or not all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+                for c in value
+            )
+        ):
+            self.fail(key, f"expected {size} finite numbers, got {json.dumps(value)[:60]}")
+        return tuple(float(c) for c in value)
+
+    def vectors(self, key: str, value: Any = None) -> tuple[Vec3, ...]:
+        value = self.get(key, list) if value is None else value
+        if not isinstance(value, list) or not value:
+            self.fail(key, "expected a non-empty list of 3-D positions")
+        return tuple(self.vector(key, 3, item) for item in value)  # type: ignore[misc]
+
+
+def load_r2r_ce(
+    episodes_path: str | os.PathLike[str],
+    gt_path: str | os.PathLike[str] | None = None,
+    *,
+    strict_gt: bool = True,
+) -> list[Episode]:
+    """Load VLN-CE episodes (``{split}.json[.gz]``) and, optionally, their ground truth
+    (``{split}_gt.json[.gz]``, keyed by episode id, with ``locations``).
+
+    With ``strict_gt`` (the default) ground truth for ids that are not among
+    the episodes is an error; ``strict_gt=False`` ignores it (to load a subset,
+    such as the 100 evaluation episodes, against a whole split's ground truth).
+
+    Raises:
+        DatasetError: a missing key or a wrong type, naming the file, the
+            episode and the key; ground truth for an id that is not among the
+            episodes; an episode without ground truth when a gt file is given.
+    """
+    file = Path(episodes_path)
+    data = _Fields(file, "top level", _read_json(file))
+    raw_episodes = data.get("episodes", list)
+    episodes = []
+    seen: set[str] = set()
+    for index, raw in enumerate(raw_episodes):
+        fields = _Fields(file, f"episode #{index}", raw)
+        episode_id = fields.get("episode_id", (int, str))
+        fields.where = f"episode {episode_id}"
+        if str(episode_id) in seen:
+            fields.fail("episode_id", "appears more than once")
+        seen.add(str(episode_id))
+        goals = fields.get("goals", list)
+        if not goals:
+            fields.fail("goals", "expected at least one goal")
+        goal = _Fields(file, f"episode {episode_id}, goals[0]", goals[0])
+        instruction = _Fields(
+            file, f"episode {episode_id}, instruction", fields.get("instruction", dict)
+        )
+        info = fields.get("info", dict, optional=True) or {}
+        geodesic = info.get("geodesic_distance")
+        if geodesic is not None and (
+            isinstance(geodesic, bool) or not isinstance(geodesic, (int, float))
+        ):
+            fields.fail("info", f"expected a numeric geodesic_distance, got {geodesic!r}")
+        radius = goal.get("radius", (int, float), optional=True)
+        trajectory = fields.get("trajectory_id", int, optional=True)
+        rotation = fields.vector("start_rotation", 4)
+        episodes.append(
+            Episode(
+                episode_id=episode_id,
+                scene_id=fields.get("scene_id", str),
+                start_position=fields.vector("start_position", 3),  # type: ignore[arg-type]
+                start_rotation=rotation,  # type: ignore[arg-type]
+                goal_position=goal.vector("position", 3),  # type: ignore[arg-type]
+                goal_radius=None if radius is None else float(radius),
+                reference_path=fields.vectors("reference_path"),
+                instruction=instruction.get("instruction_text", str),
+                geodesic_distance=None if geodesic is None else float(geodesic),
+                trajectory_id=trajectory,
+            )
+        )
+    if gt_path is None:
+        return episodes
+    gt_file = Path(gt_path)
+    gt = _read_json(gt_file)
+    if not isinstance(gt, dict):
+        raise DatasetError(
+            f"{gt_file}: top level: expected an object keyed by episode id, got {type(gt).__name__}"
+        )
+    by_id = {str(e.episode_id): e for e in episodes}
+    unknown = sorted(set(gt) - set(by_id), key=str)
+    if unknown and strict_gt:
+        raise DatasetError(
+            f"{gt_file}: ground truth for episode ids that are not in {file.name}: {', '.join(unknown[:10])}"
+            + (" ..." if len(unknown) > 10 else "")
+        )
+    out = []
+    for episode in episodes:
+        key = str(episode.episode_id)
+        if key not in gt:
+            raise DatasetError(f"{gt_file}: episode {key}: no ground truth")
+        fields = _Fields(gt_file, f"episode {key}", gt[key])
+        out.append(_with_gt(episode, fields.vectors("locations")))
+    return out
+
+
+def _with_gt(episode: Episode, locations: tuple[Vec3, ...]) -> Episode:
+    import dataclasses
+
+    return dataclasses.replace(episode, gt_locations=locations)
