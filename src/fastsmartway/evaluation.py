@@ -22,7 +22,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 from pydantic import BaseModel, ConfigDict, Field
 
 from . import metrics
-from .errors import InvalidInputError
+from .errors import DatasetError, InvalidInputError
 from .navigator import Navigator
 from .protocols import Robot, Sensor
 from .r2r import Episode
@@ -301,6 +301,9 @@ class Report(BaseModel):
 
 
 def _read_rows(path: Path) -> list[EpisodeRow]:
+    """The rows of a results file. A damaged last line (a row cut off by an
+    interruption) is dropped from the file, so that appending goes on cleanly;
+    a damaged line before the last is an error."""
     rows: list[EpisodeRow] = []
     if not path.exists():
         return rows
@@ -310,10 +313,14 @@ def _read_rows(path: Path) -> list[EpisodeRow]:
             continue
         try:
             rows.append(EpisodeRow.model_validate_json(line))
-        except ValueError:
-            if number == len(lines):
-                break  # a row cut off by the interruption: that episode runs again
-            raise
+        except ValueError as err:
+            if number != len(lines):
+                raise DatasetError(
+                    f"{path}:{number}: damaged result row before the end of the file"
+                ) from err
+            tmp = path.with_suffix(path.suffix + ".tmp")
+            tmp.write_text("".join(row.model_dump_json() + "\n" for row in rows), encoding="utf-8")
+            os.replace(tmp, path)
     return rows
 
 

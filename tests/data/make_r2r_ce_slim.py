@@ -28,10 +28,18 @@ def main(source: str, target: str) -> None:
     with gzip.open(src / "val_unseen_gt.json.gz", "rt", encoding="utf-8") as handle:
         gt = json.load(handle)
     ids = {str(e["episode_id"]) for e in episodes}
-    slim_gt = {k: {"locations": v["locations"], "forward_steps": v["forward_steps"]} for k, v in gt.items() if k in ids}
-    with gzip.open(dst / "r2r_ce_opennav100.json.gz", "wt", encoding="utf-8", compresslevel=9) as handle:
+    slim_gt = {
+        k: {"locations": v["locations"], "forward_steps": v["forward_steps"]}
+        for k, v in gt.items()
+        if k in ids
+    }
+    with gzip.open(
+        dst / "r2r_ce_opennav100.json.gz", "wt", encoding="utf-8", compresslevel=9
+    ) as handle:
         json.dump({"episodes": episodes}, handle, separators=(",", ":"))
-    with gzip.open(dst / "r2r_ce_opennav100_gt.json.gz", "wt", encoding="utf-8", compresslevel=9) as handle:
+    with gzip.open(
+        dst / "r2r_ce_opennav100_gt.json.gz", "wt", encoding="utf-8", compresslevel=9
+    ) as handle:
         json.dump(slim_gt, handle, separators=(",", ":"))
     print(f"{len(episodes)} episodes, {len(slim_gt)} ground-truth entries written to {dst}")
 
