@@ -1,0 +1,34 @@
+"""The built-in simulator: procedural scenes, ray-cast RGB-D views, geodesics, baselines.
+
+So that the package does its main job on a fresh machine with no dataset and no API key::
+
+    from fastsmartway import sim
+    scene = sim.generate_scene(7)
+    episode = sim.generate_episode(scene, 0)
+    world = sim.Simulator(scene)
+"""
+
+from __future__ import annotations
+
+from .baselines import GroundTruthTagger, OracleMLLM, RandomMLLM
+from .episodes import generate_episode, shortest_path
+from .grid import OccupancyGrid
+from .maps import draw_map
+from .scene import Box, Room, Scene, SceneError, generate_scene
+from .simulator import Simulator
+
+__all__ = [
+    "Box",
+    "GroundTruthTagger",
+    "OccupancyGrid",
+    "OracleMLLM",
+    "RandomMLLM",
+    "Room",
+    "Scene",
+    "SceneError",
+    "Simulator",
+    "draw_map",
+    "generate_episode",
+    "generate_scene",
+    "shortest_path",
+]

@@ -1,0 +1,233 @@
+"""numba kernels of the simulator: ray casting, Dijkstra on the grid, connected components.
+
+Private. Boxes arrive as a float64 ``(n, 6)`` array of ``x0, y0, x1, y1, z0, z1`` with an int64
+``(n,)`` array of labels; rooms as ``(r, 4)`` rectangles with an int64 ``(r,)`` floor label.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+from numba import njit
+
+_NO_HIT = -1
+
+
+@njit(cache=True, nogil=True)
+def render(
+    boxes,
+    box_labels,
+    rooms,
+    room_labels,
+    width,
+    height,
+    fx,
+    fy,
+    cx,
+    cy,
+    ox,
+    oy,
+    cam_h,
+    yaw,
+    ceiling,
+):
+    """z-depth (float32), label (int16) and shade (float32, 0..1) images of a level camera.
+
+    The camera sits at ``(ox, oy, cam_h)`` looking along world yaw ``yaw`` (radians, CCW).
+    Pixel ``(u, v)`` travels, per metre of z-depth, ``forward = 1``, ``left = -(u - cx) / fx``,
+    ``up = -(v - cy) / fy``. Every column of a level camera is a vertical plane, so the
+    horizontal slab test runs once per column and each pixel only checks heights.
+    """
+    depth = np.full((height, width), np.inf, np.float32)
+    labels = np.full((height, width), _NO_HIT, np.int16)
+    shade = np.zeros((height, width), np.float32)
+    n = boxes.shape[0]
+    cos_y = math.cos(yaw)
+    sin_y = math.sin(yaw)
+    near = np.empty(n)
+    far = np.empty(n)
+    face = np.empty(n, np.int64)
+    for u in range(width):
+        left = -(u - cx) / fx
+        dx = cos_y - left * sin_y
+        dy = sin_y + left * cos_y
+        for b in range(n):
+            t0 = -np.inf
+            t1 = np.inf
+            f = 0
+            for axis in range(2):
+                d = dx if axis == 0 else dy
+                o = ox if axis == 0 else oy
+                lo = boxes[b, axis]
+                hi = boxes[b, axis + 2]
+                if abs(d) < 1e-12:
+                    if o < lo or o > hi:
+                        t0 = np.inf
+                        t1 = -np.inf
+                    continue
+                a = (lo - o) / d
+                c = (hi - o) / d
+                if a > c:
+                    a, c = c, a
+                if a > t0:
+                    t0 = a
+                    f = axis
+                if c < t1:
+                    t1 = c
+            near[b] = t0
+            far[b] = t1
+            face[b] = f
+        for v in range(height):
+            up = -(v - cy) / fy
+            best = np.inf
+            best_label = _NO_HIT
+            best_shade = 0.0
+            if up < 0.0:  # the floor
+                t = -cam_h / up
+                best = t
+                px = ox + t * dx
+                py = oy + t * dy
+                best_label = 0
+                for r in range(rooms.shape[0]):
+                    if rooms[r, 0] <= px <= rooms[r, 2] and rooms[r, 1] <= py <= rooms[r, 3]:
+                        best_label = room_labels[r]
+                        break
+                best_shade = 0.85
+            elif up > 0.0:  # the ceiling
+                best = (ceiling - cam_h) / up
+                best_label = 2
+                best_shade = 0.95
+            for b in range(n):
+                t0 = near[b]
+                t1 = far[b]
+                if t0 > t1 or t1 <= 0.0:
+                    continue
+                z0 = boxes[b, 4]
+                z1 = boxes[b, 5]
+                side = True
+                if up == 0.0:
+                    if cam_h < z0 or cam_h > z1:
+                        continue
+                else:
+                    a = (z0 - cam_h) / up
+                    c = (z1 - cam_h) / up
+                    if a > c:
+                        a, c = c, a
+                    if a > t0:
+                        t0 = a
+                        side = False
+                    if c < t1:
+                        t1 = c
+                    if t0 > t1:
+                        continue
+                if t0 <= 0.0:
+                    t0 = 1e-6
+                if t0 < best:
+                    best = t0
+                    best_label = box_labels[b]
+                    best_shade = 1.0 if not side else (0.8 if face[b] == 0 else 0.65)
+            if best < np.inf:
+                depth[v, u] = best
+                labels[v, u] = best_label
+                shade[v, u] = best_shade
+    return depth, labels, shade
+
+
+@njit(cache=True, nogil=True)
+def dijkstra(free, start_row, start_col, resolution, weight):
+    """Distance from one cell over the 8-connected free cells; inf elsewhere.
+
+    A step costs its length in metres times the mean ``weight`` of its two cells (all ones:
+    the geodesic distance; larger near obstacles: a path that keeps its distance).
+    """
+    rows, cols = free.shape
+    dist = np.full((rows, cols), np.inf)
+    if not free[start_row, start_col]:
+        return dist
+    dist[start_row, start_col] = 0.0
+    heap = [(0.0, start_row, start_col)]
+    diagonal = resolution * math.sqrt(2.0)
+    while heap:
+        d, r, c = heapq.heappop(heap)
+        if d > dist[r, c]:
+            continue
+        for dr in range(-1, 2):
+            for dc in range(-1, 2):
+                if dr == 0 and dc == 0:
+                    continue
+                nr = r + dr
+                nc = c + dc
+                if nr < 0 or nr >= rows or nc < 0 or nc >= cols or not free[nr, nc]:
+                    continue
+                if dr != 0 and dc != 0 and (not free[r, nc] or not free[nr, c]):
+                    continue  # no cutting corners between two blocked cells
+                step = diagonal if dr != 0 and dc != 0 else resolution
+                nd = d + step * 0.5 * (weight[r, c] + weight[nr, nc])
+                if nd < dist[nr, nc]:
+                    dist[nr, nc] = nd
+                    heapq.heappush(heap, (nd, nr, nc))
+    return dist
+
+
+@njit(cache=True, nogil=True)
+def components(free):
+    """4-connected component index of every free cell (-1 for blocked)."""
+    rows, cols = free.shape
+    out = np.full((rows, cols), -1, np.int64)
+    stack = np.empty(rows * cols, np.int64)
+    label = 0
+    for r0 in range(rows):
+        for c0 in range(cols):
+            if not free[r0, c0] or out[r0, c0] >= 0:
+                continue
+            top = 0
+            stack[0] = r0 * cols + c0
+            out[r0, c0] = label
+            while top >= 0:
+                cell = stack[top]
+                top -= 1
+                r = cell // cols
+                c = cell % cols
+                for k in range(4):
+                    nr = r + (1 if k == 0 else -1 if k == 1 else 0)
+                    nc = c + (1 if k == 2 else -1 if k == 3 else 0)
+                    if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc] and out[nr, nc] < 0:
+                        out[nr, nc] = label
+                        top += 1
+                        stack[top] = nr * cols + nc
+            label += 1
+    return out
+
+
+@njit(cache=True, nogil=True)
+def clearance(free, resolution):
+    """Approximate distance (metres) from every cell to the nearest blocked cell (8-connected)."""
+    rows, cols = free.shape
+    dist = np.full((rows, cols), np.inf)
+    heap = []
+    for r in range(rows):
+        for c in range(cols):
+            if not free[r, c]:
+                dist[r, c] = 0.0
+                heap.append((0.0, r, c))
+    heapq.heapify(heap)
+    diagonal = resolution * math.sqrt(2.0)
+    while heap:
+        d, r, c = heapq.heappop(heap)
+        if d > dist[r, c]:
+            continue
+        for dr in range(-1, 2):
+            for dc in range(-1, 2):
+                if dr == 0 and dc == 0:
+                    continue
+                nr = r + dr
+                nc = c + dc
+                if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
+                    continue
+                nd = d + (diagonal if dr != 0 and dc != 0 else resolution)
+                if nd < dist[nr, nc]:
+                    dist[nr, nc] = nd
+                    heapq.heappush(heap, (nd, nr, nc))
+    return dist

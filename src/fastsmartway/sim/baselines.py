@@ -1,0 +1,255 @@
+"""Baselines that implement ``MLLM`` and answer the real prompts with valid JSON.
+
+* :class:`RandomMLLM`: random choices (the paper's Random row).
+* :class:`OracleMLLM`: privileged; reads the simulator's pose and geodesic field and follows the
+  shortest path, stopping near the goal. It checks that the whole pipeline (prompt, parse,
+  transition, safety clamp, simulator) works end to end.
+* :class:`GroundTruthTagger`: object names from the simulator's label images.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import random
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..prompt import Prompt
+from ..protocols import Completion, Usage
+from ..r2r import habitat_to_world
+from .episodes import clear_line, planned_points
+from .scene import FURNITURE
+from .simulator import Simulator, label_name
+
+__all__ = ["GroundTruthTagger", "OracleMLLM", "RandomMLLM", "phase_of"]
+
+PANORAMA_YAWS_DEG = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0, 210.0, 240.0, 270.0, 300.0, 330.0)
+_PROGRESS = [{"Subgoal": "Follow the instruction to the goal", "Status": "In Progress"}]
+
+
+def phase_of(
+    prompt: Prompt, response_schema: Mapping[str, Any] | None
+) -> tuple[str, bool, bool, int]:
+    """(phase, fpbr, disambiguation, images) of a navigation prompt: from the schema when given,
+    otherwise from the prompt itself."""
+    images = prompt.image_count
+    if response_schema is not None:
+        name = response_schema.get("name", "")
+        properties = response_schema.get("schema", {}).get("properties", {})
+        phase = {"initial_decision": "initial", "step_decision": "step", "disambiguation_decision": "disambiguation",
+                 "object_tags": "tagging"}.get(name, "")  # fmt: skip
+        if phase:
+            return phase, "Prediction" in properties, "Confuse" in properties, images
+    text = "".join(m.text for m in prompt.messages)
+    if '"Image 1": [' in text:
+        return "tagging", False, False, images
+    if images == 3:
+        return "step", '"Prediction"' in text, '"Confuse"' in text, images
+    phase = "disambiguation" if "You were uncertain" in text else "initial"
+    return phase, False, False, images
+
+
+def _reply(
+    phase: str,
+    fpbr: bool,
+    disambiguation: bool,
+    *,
+    thought: str,
+    image: int,
+    option: str = "A",
+    degree: int | None = None,
+    safe: float = 1.0,
+    summary: str = "Moving toward the goal.",
+) -> str:
+    safe = round(max(0.0, safe), 2)
+    if phase == "initial":
+        return json.dumps(
+            {
+                "Thought": thought,
+                "Selected Image": image,
+                "Safe Distance": safe,
+                "Trajectory Summary": summary,
+                "Instruction Progress": _PROGRESS,
+            }
+        )
+    history = {"Trajectory Summary": summary, "Instruction Progress": _PROGRESS}
+    if phase == "disambiguation":
+        return json.dumps(
+            {
+                "Thought": thought,
+                "Selected Image": image,
+                "Safe Distance": safe,
+                "Updated History": history,
+            }
+        )
+    reply: dict[str, Any] = {"Thought": thought}
+    if fpbr:
+        reply["Prediction"] = "The way toward the goal continues ahead."
+    reply.update(
+        {"Selected Image": image, "Action Option": option, "Degree": degree, "Safe Distance": safe}
+    )
+    if disambiguation:
+        reply["Confuse"] = False
+    reply["Updated History"] = history
+    return json.dumps(reply)
+
+
+class RandomMLLM:
+    """Valid replies with uniformly random choices (image, option, degree, safe distance)."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = random.Random(seed)
+
+    def complete(
+        self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
+    ) -> Completion:
+        phase, fpbr, disambiguation, images = phase_of(prompt, response_schema)
+        rng = self.rng
+        if phase == "tagging":
+            return Completion(
+                json.dumps({f"Image {i}": [] for i in range(1, images + 1)}), "random"
+            )
+        option = rng.choice("ABCDE")
+        text = _reply(
+            phase, fpbr, disambiguation, thought="A random choice.", image=rng.randint(1, max(1, images)),
+            option=option, degree=rng.randint(15, 90) if option in "BC" else None, safe=rng.uniform(0.5, 3.0),
+        )  # fmt: skip
+        return Completion(text, "random", Usage(0, 0, 0))
+
+
+class OracleMLLM:
+    """Privileged answers from the simulator's geodesic field.
+
+    Args:
+        simulator: the simulator whose episode is running.
+        stop_within_m: stop (E) when the geodesic distance to the goal is below this.
+        lookahead_m: aim at the point this far along the shortest path.
+        panorama_yaws_deg, frontal_yaws_deg: the yaws of the prompt's images (the agent's defaults).
+    """
+
+    def __init__(
+        self,
+        simulator: Simulator,
+        *,
+        stop_within_m: float = 1.0,
+        lookahead_m: float = 1.5,
+        panorama_yaws_deg: Sequence[float] = PANORAMA_YAWS_DEG,
+        frontal_yaws_deg: Sequence[float] = (30.0, 0.0, -30.0),
+    ) -> None:
+        self.sim = simulator
+        self.stop_within_m = stop_within_m
+        self.lookahead_m = lookahead_m
+        self.panorama_yaws_deg = tuple(panorama_yaws_deg)
+        self.frontal_yaws_deg = tuple(frontal_yaws_deg)
+
+    def _aim(self) -> tuple[float, float, float]:
+        """(turn to the target in degrees, distance to it, geodesic to the goal).
+
+        The target is the farthest point along the planned path, at most ``lookahead_m`` on,
+        that the robot can reach in a straight line keeping 0.25 m beyond its radius (or,
+        when none can, the point six cells on).
+        """
+        sim = self.sim
+        assert sim.episode is not None, "the oracle needs a running episode"
+        gx, gy, _ = habitat_to_world(sim.episode.goal_position)
+        here = (sim.x, sim.y)
+        remaining = sim.grid.geodesic(here, (gx, gy))
+        points = planned_points(sim.grid, here, (gx, gy))
+        target, travelled = points[min(len(points) - 1, 6)], 0.0
+        for a, b in itertools.pairwise(points):
+            travelled += math.dist(a, b)
+            if travelled > self.lookahead_m:
+                break
+            if clear_line(sim.grid, here, b, 0.25):
+                target = b
+        bearing = math.degrees(math.atan2(target[1] - sim.y, target[0] - sim.x))
+        turn = (bearing - sim.yaw_deg + 180.0) % 360.0 - 180.0
+        return turn, math.dist(here, target), remaining
+
+    def complete(
+        self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
+    ) -> Completion:
+        phase, fpbr, disambiguation, images = phase_of(prompt, response_schema)
+        if phase == "tagging":
+            return Completion(
+                json.dumps({f"Image {i}": [] for i in range(1, images + 1)}), "oracle"
+            )
+        turn, ahead, remaining = self._aim()
+        thought = f"The goal is {remaining:.1f} m away along the shortest path; it lies {turn:+.0f} degrees from my heading."
+        if phase in ("initial", "disambiguation"):
+            yaws = self.panorama_yaws_deg[:images]
+            image = 1 + min(
+                range(len(yaws)), key=lambda i: abs((yaws[i] - turn + 180.0) % 360.0 - 180.0)
+            )
+            text = _reply(
+                phase, fpbr, disambiguation, thought=thought, image=image, safe=min(ahead, 2.5)
+            )
+            return Completion(text, "oracle", Usage(0, 0, 0))
+        if remaining < self.stop_within_m:
+            text = _reply(
+                phase,
+                fpbr,
+                disambiguation,
+                thought=thought + " I have arrived.",
+                image=2,
+                option="E",
+                safe=0.0,
+            )
+        elif abs(turn) < 8.0:
+            text = _reply(
+                phase,
+                fpbr,
+                disambiguation,
+                thought=thought,
+                image=2,
+                option="A",
+                safe=min(ahead, 2.5),
+            )
+        elif abs(turn) > 172.0:
+            text = _reply(
+                phase, fpbr, disambiguation, thought=thought, image=2, option="D", safe=0.0
+            )
+        else:
+            option, image = ("B", 1) if turn > 0 else ("C", 3)
+            text = _reply(phase, fpbr, disambiguation, thought=thought, image=image, option=option,
+                          degree=max(1, min(180, round(abs(turn)))), safe=min(ahead, 2.5))  # fmt: skip
+        return Completion(text, "oracle", Usage(0, 0, 0))
+
+
+class GroundTruthTagger:
+    """Object names from the simulator's label images: furniture covering at least
+    ``min_share`` of an image, most visible first, at most ``max_tags``."""
+
+    def __init__(
+        self, simulator: Simulator, *, min_share: float = 0.01, max_tags: int = 10
+    ) -> None:
+        self.sim = simulator
+        self.min_share = min_share
+        self.max_tags = max_tags
+
+    def tag(self, images: Sequence[npt.NDArray[np.uint8] | bytes]) -> list[list[str]]:
+        out = []
+        for image in images:
+            labels = self.sim.labels_for(image)
+            if labels is None:
+                raise LookupError(
+                    "GroundTruthTagger: the image is not from the simulator's latest observation"
+                )
+            values, counts = np.unique(labels, return_counts=True)
+            order = np.argsort(-counts, kind="stable")
+            names = []
+            for k in order:
+                name = label_name(int(values[k]))
+                if (
+                    name in FURNITURE
+                    and counts[k] >= self.min_share * labels.size
+                    and name not in names
+                ):
+                    names.append(name)
+            out.append(names[: self.max_tags])
+        return out

@@ -1,0 +1,227 @@
+"""The built-in simulator: ray-cast RGB-D views, a kinematic robot with collisions, geodesics.
+
+:class:`Simulator` implements the navigator's ``Sensor`` and ``Robot`` (and ``pose()``) and the
+evaluation's ``Environment``. Sensors follow VLN-CE: depth 256x256 and RGB 224x224 at 90 degrees
+HFOV, the camera level at 1.25 m. Positions exchanged with episodes and metrics are habitat
+coordinates (see ``fastsmartway.r2r``); the simulator itself works in its world frame
+(x, y on the floor, z up, yaw counter-clockwise).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from ..camera import Intrinsics, View
+from ..errors import InvalidInputError
+from ..protocols import Command, MotionResult, Pose, Stop
+from ..r2r import Episode, habitat_to_world, habitat_yaw_deg, world_to_habitat
+from . import _kernels
+from .grid import OccupancyGrid
+from .scene import LABELS, ROOM_TYPES, Scene
+
+__all__ = ["PALETTE", "Simulator", "label_name"]
+
+N_LABELS = len(LABELS)
+
+
+def label_name(label: int) -> str:
+    """The name of a render label (floors are named after their room type)."""
+    if 0 <= label < N_LABELS:
+        return LABELS[label]
+    if N_LABELS <= label < N_LABELS + len(ROOM_TYPES):
+        return f"{ROOM_TYPES[label - N_LABELS]} floor"
+    return "nothing"
+
+
+def _palette() -> npt.NDArray[np.uint8]:
+    colours = {
+        "floor": (150, 140, 125), "wall": (225, 222, 212), "ceiling": (245, 245, 240),
+        "bed": (70, 90, 170), "sofa": (160, 60, 60), "table": (140, 95, 55), "chair": (180, 130, 70),
+        "fridge": (235, 240, 245), "sink": (200, 210, 220), "toilet": (250, 250, 250), "desk": (120, 80, 45),
+        "tv": (25, 25, 30), "shelf": (110, 70, 40), "plant": (50, 140, 60), "bathtub": (230, 235, 240),
+        "oven": (60, 60, 65), "armchair": (150, 110, 60), "wardrobe": (130, 90, 60),
+    }  # fmt: skip
+    floors = {
+        "bedroom": (180, 150, 120), "kitchen": (200, 200, 190), "living room": (160, 120, 85),
+        "bathroom": (170, 200, 210), "hallway": (140, 130, 120), "office": (120, 130, 140),
+        "dining room": (170, 130, 95),
+    }  # fmt: skip
+    table = [colours[name] for name in LABELS] + [floors[t] for t in ROOM_TYPES] + [(0, 0, 0)]
+    return np.array(table, dtype=np.uint8)
+
+
+PALETTE = _palette()
+
+
+class Simulator:
+    """A scene, a robot in it and its cameras.
+
+    Args:
+        scene: the :class:`Scene`.
+        depth_size_px, rgb_size_px, hfov_deg, camera_height_m: the sensors (VLN-CE's by default).
+        robot_radius_m: the robot's footprint for collisions and geodesics.
+        resolution_m: the occupancy grid's cell size.
+        step_m: collision checking resolution along a forward motion.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        *,
+        depth_size_px: int = 256,
+        rgb_size_px: int = 224,
+        hfov_deg: float = 90.0,
+        camera_height_m: float = 1.25,
+        robot_radius_m: float = 0.18,
+        resolution_m: float = 0.05,
+        step_m: float = 0.02,
+    ) -> None:
+        if not isinstance(scene, Scene):
+            raise InvalidInputError(f"scene: expected a Scene, got {type(scene).__name__}")
+        self.scene = scene
+        self.depth_intrinsics = Intrinsics.from_hfov(depth_size_px, depth_size_px, hfov_deg)
+        self.rgb_intrinsics = Intrinsics.from_hfov(rgb_size_px, rgb_size_px, hfov_deg)
+        self.camera_height_m = camera_height_m
+        self.step_m = step_m
+        self.grid = OccupancyGrid.from_scene(scene, resolution_m, robot_radius_m)
+        boxes = [*scene.walls, *scene.furniture]
+        self._boxes = np.array(
+            [[b.x0, b.y0, b.x1, b.y1, b.z0, b.z1] for b in boxes], dtype=np.float64
+        ).reshape(-1, 6)
+        self._box_labels = np.array([LABELS.index(b.label) for b in boxes], dtype=np.int64)
+        self._rooms = np.array(
+            [[r.x0, r.y0, r.x1, r.y1] for r in scene.rooms], dtype=np.float64
+        ).reshape(-1, 4)
+        self._room_labels = np.array(
+            [N_LABELS + ROOM_TYPES.index(r.type) for r in scene.rooms], dtype=np.int64
+        )
+        self.x = self.y = self.yaw_deg = 0.0
+        self.episode: Episode | None = None
+        self.trajectory: list[tuple[float, float]] = []
+        self.collisions = 0
+        self._labels_by_image: dict[int, npt.NDArray[np.int16]] = {}
+
+    # -- Environment ------------------------------------------------------------------
+
+    @property
+    def sensor(self) -> Simulator:
+        return self
+
+    @property
+    def robot(self) -> Simulator:
+        return self
+
+    def reset(self, episode: Episode) -> None:
+        """Place the robot at the episode's start (habitat coordinates and rotation)."""
+        x, y, _ = habitat_to_world(episode.start_position)
+        self.place(x, y, habitat_yaw_deg(episode.start_rotation))
+        self.episode = episode
+
+    def place(self, x: float, y: float, yaw_deg: float) -> None:
+        """Put the robot at world (x, y) facing ``yaw_deg``.
+
+        Raises:
+            InvalidInputError: the point is not free (inside furniture, a wall, or outside).
+        """
+        if not self.grid.is_free(x, y):
+            raise InvalidInputError(
+                f"start ({x:.2f}, {y:.2f}): not free space for a robot of this size"
+            )
+        self.x, self.y, self.yaw_deg = float(x), float(y), float(yaw_deg)
+        self.trajectory = [(self.x, self.y)]
+        self.collisions = 0
+
+    def position(self) -> tuple[float, float, float]:
+        """The robot's position in habitat coordinates (floor height 0)."""
+        return world_to_habitat((self.x, self.y, 0.0))
+
+    def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
+        """Shortest walkable distance between two habitat positions (metres)."""
+        ax, ay, _ = habitat_to_world(a)
+        bx, by, _ = habitat_to_world(b)
+        return self.grid.geodesic((ax, ay), (bx, by))
+
+    def distance_to_goal(self) -> float:
+        if self.episode is None:
+            raise InvalidInputError("distance_to_goal() before reset(episode)")
+        return self.geodesic_distance(self.position(), self.episode.goal_position)
+
+    # -- Sensor -----------------------------------------------------------------------
+
+    def render(
+        self, yaw_deg: float, size_px: int, x: float | None = None, y: float | None = None
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int16], npt.NDArray[np.float32]]:
+        """z-depth, labels and shade of a level view at world yaw ``yaw_deg`` (square, 90 degree HFOV)."""
+        k = (
+            Intrinsics.from_hfov(size_px, size_px, 90.0)
+            if size_px != self.depth_intrinsics.width
+            else self.depth_intrinsics
+        )
+        images: tuple[npt.NDArray[np.float32], npt.NDArray[np.int16], npt.NDArray[np.float32]] = _kernels.render(
+            self._boxes, self._box_labels, self._rooms, self._room_labels, size_px, size_px,
+            k.fx, k.fy, k.cx, k.cy, self.x if x is None else x, self.y if y is None else y,
+            self.camera_height_m, math.radians(yaw_deg), self.scene.ceiling_m,
+        )  # fmt: skip
+        return images
+
+    def rgb(
+        self,
+        labels: npt.NDArray[np.int16],
+        shade: npt.NDArray[np.float32],
+        depth: npt.NDArray[np.float32],
+    ) -> npt.NDArray[np.uint8]:
+        """Colour from labels, face shading and a little distance fog."""
+        colours = PALETTE[np.where(labels < 0, len(PALETTE) - 1, labels)].astype(np.float32)
+        fog = 1.0 / (1.0 + 0.04 * np.where(np.isfinite(depth), depth, 30.0))
+        image = colours * (0.35 + 0.65 * shade * fog)[..., None]
+        return np.clip(image, 0, 255).astype(np.uint8)
+
+    def observe(self, yaws_deg: Sequence[float]) -> list[View]:
+        """RGB-D views at ``yaws_deg`` relative to the robot's heading (CCW positive)."""
+        views = []
+        labels_by_image = {}
+        for yaw in yaws_deg:
+            world_yaw = self.yaw_deg + float(yaw)
+            depth, _, _ = self.render(world_yaw, self.depth_intrinsics.width)
+            rgb_depth, labels, shade = self.render(world_yaw, self.rgb_intrinsics.width)
+            image = self.rgb(labels, shade, rgb_depth)
+            view = View(depth=depth, intrinsics=self.depth_intrinsics, yaw_deg=float(yaw),
+                        height_m=self.camera_height_m, rgb=image)  # fmt: skip
+            labels_by_image[id(view.rgb)] = labels
+            views.append(view)
+        self._labels_by_image = labels_by_image
+        return views
+
+    def labels_for(self, image: object) -> npt.NDArray[np.int16] | None:
+        """The label image of an RGB image from the latest ``observe`` (None if it is not one)."""
+        return self._labels_by_image.get(id(image))
+
+    # -- Robot --------------------------------------------------------------------------
+
+    def execute(self, command: Command) -> MotionResult:
+        """Turn exactly, then drive straight until the distance is covered or the robot would collide."""
+        if isinstance(command, Stop):
+            return MotionResult(0.0, 0.0, False)
+        self.yaw_deg = (self.yaw_deg + command.turn_deg + 180.0) % 360.0 - 180.0
+        heading = math.radians(self.yaw_deg)
+        dx, dy = math.cos(heading), math.sin(heading)
+        travelled, collided = 0.0, False
+        while travelled < command.forward_m - 1e-9:
+            step = min(self.step_m, command.forward_m - travelled)
+            nx, ny = self.x + dx * step, self.y + dy * step
+            if not self.grid.is_free(nx, ny):
+                collided = True
+                break
+            self.x, self.y = nx, ny
+            travelled += step
+        if collided:
+            self.collisions += 1
+        self.trajectory.append((self.x, self.y))
+        return MotionResult(command.turn_deg, travelled, collided)
+
+    def pose(self) -> Pose:
+        return Pose(self.x, self.y, self.yaw_deg)
