@@ -11,6 +11,7 @@ So that the package does its main job on a fresh machine with no dataset and no 
 from __future__ import annotations
 
 from .baselines import GroundTruthTagger, OracleMLLM, RandomMLLM
+from .environment import ProceduralEnvironment, procedural_episodes
 from .episodes import generate_episode, shortest_path
 from .grid import OccupancyGrid
 from .maps import draw_map
@@ -22,6 +23,7 @@ __all__ = [
     "GroundTruthTagger",
     "OccupancyGrid",
     "OracleMLLM",
+    "ProceduralEnvironment",
     "RandomMLLM",
     "Room",
     "Scene",
@@ -30,5 +32,6 @@ __all__ = [
     "draw_map",
     "generate_episode",
     "generate_scene",
+    "procedural_episodes",
     "shortest_path",
 ]

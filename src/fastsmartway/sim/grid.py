@@ -32,7 +32,7 @@ class OccupancyGrid:
     y0: float
     resolution_m: float
     robot_radius_m: float
-    _fields: dict[tuple[int, int], npt.NDArray[np.float64]] = field(
+    _fields: dict[tuple[int, int, bool], npt.NDArray[np.float64]] = field(
         default_factory=dict, repr=False
     )
 

@@ -1,0 +1,397 @@
+"""The ``fastsmartway`` command: demo, eval, describe, prompt.
+
+Errors are one line on stderr and exit status 2; ``--help`` works for every command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class CommandError(Exception):
+    """A user-facing command-line error (printed as one line)."""
+
+
+def _agent_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--no-fpbr", action="store_true", help="switch Future-Past Bidirectional Reasoning off"
+    )
+    parser.add_argument(
+        "--no-disambiguation", action="store_true", help="switch the Disambiguation module off"
+    )
+    parser.add_argument(
+        "--max-steps", type=int, default=20, help="decisions per episode (default 20)"
+    )
+
+
+def _mllm_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--mllm",
+        choices=("auto", "oracle", "random", "openai"),
+        default="auto",
+        help="auto: a real model if FASTSMARTWAY_MODEL is set, else the oracle (default)",
+    )
+    parser.add_argument("--model", help="model name for --mllm openai (else FASTSMARTWAY_MODEL)")
+    parser.add_argument("--base-url", help="API base URL for --mllm openai (else OPENAI_BASE_URL)")
+    parser.add_argument(
+        "--response-format",
+        choices=("json_schema", "json_object", "none"),
+        help="structured output mode",
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="fastsmartway",
+        description="Fast-SmartWay: zero-shot VLN from three frontal RGB-D views.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    demo = commands.add_parser("demo", help="run one procedural episode and draw its map")
+    demo.add_argument("--seed", type=int, default=0, help="scene and episode seed (default 0)")
+    demo.add_argument(
+        "--out", default="fastsmartway-demo", help="output folder (default fastsmartway-demo)"
+    )
+    _mllm_flags(demo)
+    _agent_flags(demo)
+
+    ev = commands.add_parser("eval", help="evaluate on N procedural episodes")
+    ev.add_argument("--episodes", type=int, default=20, help="number of episodes (default 20)")
+    ev.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
+    ev.add_argument(
+        "--runs", type=int, default=1, help="repeated runs of every episode (default 1)"
+    )
+    ev.add_argument("--workers", type=int, default=2, help="concurrent episodes (default 2)")
+    ev.add_argument(
+        "--out", default="fastsmartway-eval", help="output folder (default fastsmartway-eval)"
+    )
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _mllm_flags(ev)
+    _agent_flags(ev)
+
+    de = commands.add_parser(
+        "describe", help="spatial sentences from depth images (.npy or 16-bit .png)"
+    )
+    de.add_argument(
+        "depth", nargs="+", help="depth images: .npy (metres) or 16-bit .png (with --depth-scale)"
+    )
+    de.add_argument(
+        "--yaw",
+        type=float,
+        action="append",
+        help="yaw of each image, degrees CCW (repeat per image)",
+    )
+    de.add_argument(
+        "--hfov", type=float, default=90.0, help="horizontal field of view, degrees (default 90)"
+    )
+    de.add_argument(
+        "--depth-scale", type=float, help="metres per stored unit (0.001 for millimetre PNGs)"
+    )
+    de.add_argument(
+        "--height", type=float, default=1.25, help="camera height above the floor, m (default 1.25)"
+    )
+    de.add_argument(
+        "--pitch", type=float, default=0.0, help="camera pitch, degrees down (default 0)"
+    )
+    de.add_argument(
+        "--panorama",
+        action="store_true",
+        help="one sentence per image instead of the five frontal ones",
+    )
+
+    pr = commands.add_parser(
+        "prompt", help="print the prompt of a phase for a procedural start state"
+    )
+    pr.add_argument("--phase", choices=("initial", "step", "disambiguation"), default="step")
+    pr.add_argument("--seed", type=int, default=0, help="scene and episode seed (default 0)")
+    pr.add_argument(
+        "--templates", help="a folder of your own templates (same names) to render instead"
+    )
+    _agent_flags(pr)
+    return parser
+
+
+def _config(args: argparse.Namespace) -> Any:
+    from .agent import AgentConfig
+
+    return AgentConfig(
+        fpbr=not args.no_fpbr, disambiguation=not args.no_disambiguation, max_steps=args.max_steps
+    )
+
+
+class NavigatorFactory:
+    """Builds a Navigator for a procedural environment (picklable, for process pools)."""
+
+    def __init__(self, mllm: str, config: Any, openai: dict[str, Any]) -> None:
+        self.mllm, self.config, self.openai = mllm, config, openai
+
+    def __call__(self, env: Any) -> Any:
+        from .navigator import Navigator
+        from .sim import GroundTruthTagger, OracleMLLM, RandomMLLM
+
+        world = env.simulator
+        if self.mllm == "oracle":
+            model: Any = OracleMLLM(world)
+        elif self.mllm == "random":
+            model = RandomMLLM(seed=hash(world.episode.episode_id) & 0xFFFF)
+        else:
+            from .client import OpenAIChat
+
+            model = OpenAIChat.from_env(**self.openai)
+        return Navigator(model, world, world, tagger=GroundTruthTagger(world), config=self.config)
+
+
+def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    openai: dict[str, Any] = {}
+    if args.model:
+        openai["model"] = args.model
+    if args.base_url:
+        openai["base_url"] = args.base_url
+    if args.response_format:
+        openai["response_format"] = args.response_format
+    choice = args.mllm
+    if choice == "auto":
+        if os.environ.get("FASTSMARTWAY_MODEL") or args.model:
+            choice = "openai"
+        else:
+            print(
+                "fastsmartway: no MLLM configured, using the privileged oracle baseline; set FASTSMARTWAY_MODEL "
+                "(and OPENAI_API_KEY / OPENAI_BASE_URL) or pass --mllm openai --model NAME to use a real model.",
+                file=sys.stderr,
+            )
+            choice = "oracle"
+    if choice == "openai":
+        from .client import OpenAIChat
+
+        OpenAIChat.from_env(**openai).close()  # fail early, with one line, on a bad configuration
+    return choice, openai
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from . import metrics
+    from .navigator import Navigator
+    from .r2r import habitat_to_world
+    from .sim import ProceduralEnvironment, draw_map, generate_episode, generate_scene
+
+    choice, openai = _choose_mllm(args)
+    config = _config(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scene = generate_scene(args.seed)
+    episode = generate_episode(scene, args.seed)
+    env = ProceduralEnvironment()
+    env.reset(episode)
+    navigator: Navigator = NavigatorFactory(choice, config, openai)(env)
+    print(
+        f"Episode {episode.episode_id} ({len(scene.rooms)} rooms, {episode.geodesic_distance:.1f} m to the goal)"
+    )
+    print(f"Instruction: {episode.instruction}")
+    print(
+        f"MLLM: {type(navigator.mllm).__name__}; FPBR {'on' if config.fpbr else 'off'}, "
+        f"Disambiguation {'on' if config.disambiguation else 'off'}\n"
+    )
+    positions = [env.position()]
+    navigator.reset(episode.instruction, trace_path=out / "trace.jsonl")
+    while not navigator.done:
+        record = navigator.step()
+        positions.append(env.position())
+        print(f"[step {record.index}] {record.phase}")
+        for sentence in record.sentences:
+            print(f"  {sentence}")
+        if record.decision is not None:
+            d = record.decision
+            option = d.get("Action Option", f"image {d.get('Selected Image')}")
+            degree = f" {d['Degree']} deg" if d.get("Degree") is not None else ""
+            print(
+                f"  decision: {option}{degree}, safe distance {d.get('Safe Distance')} m — {d.get('Thought', '')}"
+            )
+        if record.failure:
+            print(f"  failure: {record.failure}")
+        for clamp in record.clamps:
+            print(f"  clamp: {clamp.reason}: {clamp.requested_m:.2f} -> {clamp.allowed_m:.2f} m")
+        for note in record.notes:
+            print(f"  note: {note}")
+        if record.command is not None:
+            print(f"  command: {json.dumps(record.command)}")
+        t = record.timings
+        print(
+            f"  timings: perception {t.perception * 1e3:.1f} ms, describe {t.describe * 1e3:.1f} ms, "
+            f"prompt {t.prompt * 1e3:.1f} ms, inference {t.inference * 1e3:.1f} ms, total {t.total * 1e3:.1f} ms"
+        )
+    result = navigator.result()
+    navigator.close()
+    world = env.simulator
+    assert world is not None
+    measure = env.geodesic_distance
+    ne = metrics.navigation_error(positions[-1], episode.goal_position, measure)
+    sr = metrics.success(ne, result.stop_called)
+    tl = metrics.path_length(positions)
+    d0 = episode.geodesic_distance or 0.0
+    print(
+        f"\nDone: {result.done_reason}. NE {ne:.2f} m, SR {sr:.0f}, SPL {metrics.spl(sr, d0, tl):.2f}, "
+        f"nDTW {metrics.ndtw(positions, episode.gt_locations or episode.reference_path):.2f}, TL {tl:.2f} m, "
+        f"OSR {metrics.oracle_success(positions, episode.goal_position, measure):.0f}"
+    )
+    agent = [habitat_to_world(p)[:2] for p in positions]
+    draw_map(scene, out / "map.png", episode=episode, agent_path=agent)
+    (out / "scene.json").write_text(scene.to_json())
+    print(f"Wrote {out / 'trace.jsonl'}, {out / 'map.png'} and {out / 'scene.json'}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate
+    from .sim import ProceduralEnvironment, procedural_episodes
+
+    if args.episodes < 1 or args.runs < 1 or args.workers < 1:
+        raise CommandError("--episodes, --runs and --workers must be positive")
+    choice, openai = _choose_mllm(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    episodes = procedural_episodes(args.episodes, args.seed)
+    report = evaluate(
+        episodes,
+        ProceduralEnvironment,
+        NavigatorFactory(choice, _config(args), openai),
+        runs=args.runs,
+        workers=args.workers,
+        results_path=out / "results.jsonl",
+        progress=not args.no_progress,
+    )
+    json_path, md_path = report.write(out)
+    print(report.markdown())
+    print(f"Wrote {json_path}, {md_path} and {out / 'results.jsonl'}")
+    return 0
+
+
+def _load_depth(path: str, scale: float | None) -> Any:
+    import numpy as np
+
+    file = Path(path)
+    if not file.exists():
+        raise CommandError(f"{path}: no such file")
+    if file.suffix == ".npy":
+        return np.load(file), scale
+    if file.suffix == ".png":
+        from PIL import Image
+
+        with Image.open(file) as image:
+            array = np.array(image)
+        if array.dtype != np.uint16 and image.mode not in ("I;16", "I"):
+            raise CommandError(f"{path}: expected a 16-bit depth PNG, got mode {image.mode}")
+        if scale is None:
+            raise CommandError(f"{path}: a 16-bit PNG needs --depth-scale (0.001 for millimetres)")
+        return array.astype(np.uint16), scale
+    raise CommandError(f"{path}: expected a .npy or .png depth image")
+
+
+def _describe(args: argparse.Namespace) -> int:
+    from .camera import Intrinsics, View
+    from .describe import describe_frontal, describe_panorama
+
+    n = len(args.depth)
+    if args.yaw:
+        yaws = args.yaw
+    elif n == 3:
+        yaws = [30.0, 0.0, -30.0]
+    elif n == 12 or args.panorama:
+        yaws = [30.0 * i for i in range(n)]
+    elif n == 1:
+        yaws = [0.0]
+    else:
+        raise CommandError(
+            f"give one --yaw per image for {n} images (3 default to 30 0 -30, 12 to 0..330)"
+        )
+    if len(yaws) != n:
+        raise CommandError(f"{n} images but {len(yaws)} --yaw values")
+    views = []
+    for path, yaw in zip(args.depth, yaws, strict=True):
+        depth, scale = _load_depth(path, args.depth_scale)
+        if depth.ndim != 2:
+            raise CommandError(f"{path}: expected a 2-D depth image, got shape {depth.shape}")
+        k = Intrinsics.from_hfov(depth.shape[1], depth.shape[0], args.hfov)
+        views.append(View(depth=depth, intrinsics=k, yaw_deg=yaw, height_m=args.height, pitch_deg=args.pitch,
+                          depth_scale=scale))  # fmt: skip
+    description = describe_panorama(views) if args.panorama else describe_frontal(views)
+    print(description.text)
+    return 0
+
+
+def _prompt(args: argparse.Namespace) -> int:
+    from .decisions import Subgoal, UpdatedHistory
+    from .describe import describe_frontal, describe_panorama
+    from .prompts import (
+        DisambiguationContext,
+        InitialContext,
+        Observation,
+        PromptLibrary,
+        StepContext,
+    )
+    from .sim import GroundTruthTagger, Simulator, generate_episode, generate_scene
+
+    config = _config(args)
+    scene = generate_scene(args.seed)
+    episode = generate_episode(scene, args.seed)
+    world = Simulator(scene)
+    world.reset(episode)
+    library = PromptLibrary(template_dir=args.templates)
+    panorama = args.phase != "step"
+    yaws = config.panorama_yaws_deg if panorama else config.frontal_yaws_deg
+    views = world.observe(yaws)
+    description = describe_panorama(views) if panorama else describe_frontal(views)
+    images = [v.rgb for v in views if v.rgb is not None]
+    observation = Observation.from_views(views, description, GroundTruthTagger(world).tag(images))
+    history = UpdatedHistory(
+        trajectory_summary="Just started.",
+        instruction_progress=tuple(
+            Subgoal(subgoal=s.strip().rstrip("."), status="In Progress" if i == 0 else "Not Started")
+            for i, s in enumerate(episode.instruction.rstrip(".").split(". "))
+        ),
+    )
+    flags = {"fpbr": config.fpbr, "disambiguation": config.disambiguation}
+    if args.phase == "initial":
+        prompt = library.render_initial(InitialContext(episode.instruction, observation, **flags))
+    elif args.phase == "disambiguation":
+        prompt = library.render_disambiguation(
+            DisambiguationContext(episode.instruction, observation, history, **flags)
+        )
+    else:
+        prompt = library.render_step(
+            StepContext(episode.instruction, observation, history=history, **flags)
+        )
+    print(prompt.dump(), end="")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = _parser().parse_args(argv)
+    from .errors import FastSmartWayError
+
+    handlers = {"demo": _demo, "eval": _eval, "describe": _describe, "prompt": _prompt}
+    try:
+        return handlers[args.command](args)
+    except (CommandError, FastSmartWayError, OSError, ValueError) as err:
+        message = str(err).splitlines()[0] if str(err) else type(err).__name__
+        print(f"fastsmartway: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fastsmartway: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
