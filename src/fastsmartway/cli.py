@@ -357,7 +357,9 @@ def _prompt(args: argparse.Namespace) -> int:
     history = UpdatedHistory(
         trajectory_summary="Just started.",
         instruction_progress=tuple(
-            Subgoal(subgoal=s.strip().rstrip("."), status="In Progress" if i == 0 else "Not Started")
+            Subgoal(
+                subgoal=s.strip().rstrip("."), status="In Progress" if i == 0 else "Not Started"
+            )
             for i, s in enumerate(episode.instruction.rstrip(".").split(". "))
         ),
     )

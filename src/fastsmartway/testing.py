@@ -167,7 +167,8 @@ class RecordingRobot:
         self._moves += 1
         collided = self._moves in self.collide_at
         moved = command.forward_m / 2.0 if collided else command.forward_m
-        self.yaw_deg = (self.yaw_deg + command.turn_deg + 180.0) % 360.0 - 180.0
+        turned = self.yaw_deg + command.turn_deg
+        self.yaw_deg = turned - 360.0 * math.ceil((turned - 180.0) / 360.0)  # in (-180, 180]
         self.x += moved * math.cos(math.radians(self.yaw_deg))
         self.y += moved * math.sin(math.radians(self.yaw_deg))
         return MotionResult(command.turn_deg, moved, collided)

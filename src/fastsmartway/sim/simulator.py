@@ -206,7 +206,8 @@ class Simulator:
         """Turn exactly, then drive straight until the distance is covered or the robot would collide."""
         if isinstance(command, Stop):
             return MotionResult(0.0, 0.0, False)
-        self.yaw_deg = (self.yaw_deg + command.turn_deg + 180.0) % 360.0 - 180.0
+        turned = self.yaw_deg + command.turn_deg
+        self.yaw_deg = turned - 360.0 * math.ceil((turned - 180.0) / 360.0)  # in (-180, 180]
         heading = math.radians(self.yaw_deg)
         dx, dy = math.cos(heading), math.sin(heading)
         travelled, collided = 0.0, False

@@ -1,0 +1,155 @@
+"""The fastsmartway command end to end, in subprocesses."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+
+def run(*args, cwd=None):
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("FASTSMARTWAY_", "OPENAI_", "AZURE_OPENAI_"))
+    }
+    return subprocess.run(
+        [sys.executable, "-m", "fastsmartway.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=300,
+    )
+
+
+def test_demo_runs_an_episode_and_writes_trace_and_map(tmp_path):
+    """demo: per-step output, metrics at the end, a readable trace and a non-trivial PNG map."""
+    done = run("demo", "--seed", "3", "--out", str(tmp_path / "out"))
+    assert done.returncode == 0, done.stderr
+    assert "using the privileged oracle baseline" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    out = done.stdout
+    assert "Instruction:" in out
+    assert "[step 0] initial" in out
+    assert "If you go forward" in out
+    assert "decision:" in out
+    assert "timings: perception" in out
+    assert "Done: stop. NE" in out
+    from fastsmartway import read_trace
+
+    trace = read_trace(tmp_path / "out" / "trace.jsonl")
+    assert trace.result is not None
+    assert trace.result.stop_called
+    image = Image.open(tmp_path / "out" / "map.png")
+    assert min(image.size) > 200
+    colours = image.convert("RGB").getcolors(maxcolors=100000)
+    assert len(colours) > 20
+
+
+def test_demo_switches_reach_the_prompts(tmp_path):
+    """--no-fpbr --no-disambiguation: the demo still finishes; its trace header records the switches."""
+    done = run(
+        "demo",
+        "--seed",
+        "4",
+        "--no-fpbr",
+        "--no-disambiguation",
+        "--mllm",
+        "oracle",
+        "--out",
+        str(tmp_path),
+    )
+    assert done.returncode == 0, done.stderr
+    header = json.loads((tmp_path / "trace.jsonl").read_text().splitlines()[0])
+    assert header["config"]["fpbr"] is False
+    assert header["config"]["disambiguation"] is False
+
+
+def test_eval_writes_markdown_and_json_reports(tmp_path):
+    """eval on 3 procedural episodes: the report's table and files."""
+    done = run(
+        "eval",
+        "--episodes",
+        "3",
+        "--workers",
+        "2",
+        "--no-progress",
+        "--mllm",
+        "oracle",
+        "--out",
+        str(tmp_path),
+    )
+    assert done.returncode == 0, done.stderr
+    assert "| SR |" in done.stdout
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["episodes"] == 3
+    assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 3
+
+
+def test_describe_npy_and_png(tmp_path):
+    """describe: three .npy views give five sentences; a 16-bit PNG needs --depth-scale."""
+    for name in ("l", "f", "r"):
+        np.save(tmp_path / f"{name}.npy", np.full((64, 64), 2.0, np.float32))
+    done = run("describe", *(str(tmp_path / f"{n}.npy") for n in ("l", "f", "r")))
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.strip().splitlines()
+    assert len(lines) == 5
+    assert lines[2].startswith("If you go forward, obstacle appears at 2.")
+    png = tmp_path / "d.png"
+    Image.fromarray(np.full((32, 32), 1500, np.uint16)).save(png)
+    missing = run("describe", str(png))
+    assert missing.returncode == 2
+    assert "--depth-scale" in missing.stderr
+    scaled = run("describe", str(png), "--depth-scale", "0.001", "--panorama")
+    assert scaled.returncode == 0, scaled.stderr
+    rx = (np.arange(32) - 15.5) / 16.0  # from_hfov(32, 32, 90): fx = 16, cx = 15.5
+    central = np.abs(np.degrees(np.arctan(rx))) <= 22.5
+    expected = float(np.mean(1.5 * np.sqrt(1 + rx[central] ** 2)))  # a flat wall 1.5 m ahead
+    assert scaled.stdout.strip() == f"If you go forward, obstacle appears at {expected:.1f} meters."
+
+
+def test_prompt_prints_the_rendered_prompt():
+    """prompt: the step prompt of a procedural start state, with its three images."""
+    done = run("prompt", "--phase", "step", "--seed", "2")
+    assert done.returncode == 0, done.stderr
+    assert "===== system =====" in done.stdout
+    assert done.stdout.count("[image: Image") == 3
+    initial = run("prompt", "--phase", "initial", "--no-fpbr")
+    assert initial.stdout.count("[image: Image") == 12
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("demo", "--seed", "x"),
+        ("describe", "nope.npy"),
+        ("bogus",),
+        ("eval", "--episodes", "0"),
+        ("demo", "--mllm", "openai"),
+        ("describe", "a.npy", "b.npy"),
+    ],
+)
+def test_bad_arguments_fail_cleanly(args, tmp_path):
+    """Bad arguments: exit status 2, one line on stderr, no traceback."""
+    if args[0] == "describe" and len(args) == 3:
+        for name in args[1:]:
+            np.save(tmp_path / name, np.ones((8, 8), np.float32))
+    done = run(*args, cwd=tmp_path)
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert done.stderr.startswith("fastsmartway")
+
+
+@pytest.mark.parametrize("command", ["demo", "eval", "describe", "prompt"])
+def test_every_command_has_help(command):
+    """--help works for every command."""
+    done = run(command, "--help")
+    assert done.returncode == 0
+    assert "usage:" in done.stdout
