@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import fastsmartway as fsw
+from _timing import median_seconds
 from fastsmartway import _kernels
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
@@ -52,16 +53,6 @@ def views(n: int, width: int, height: int, yaws) -> list[fsw.View]:
         fsw.View(depth=room_depth(k, yaw, i), intrinsics=k, yaw_deg=yaw)
         for i, yaw in enumerate(yaws[:n])
     ]
-
-
-def median_seconds(fn, repeat: int, number: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        for _ in range(number):
-            fn()
-        times.append((time.perf_counter() - start) / number)
-    return statistics.median(times)
 
 
 def fmt(seconds: float) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
@@ -63,6 +63,32 @@ class _Strict(BaseModel):
         return self.model_dump(by_alias=True, mode="json")
 
 
+class _Checked(_Strict):
+    """The checks the replies share, by field name; ``_images`` is the default number of images shown."""
+
+    _images: ClassVar[int] = 12
+
+    @field_validator("thought", check_fields=False)
+    @classmethod
+    def _thought(cls, value: str) -> str:
+        return _non_empty(value, "Thought")
+
+    @field_validator("selected_image", check_fields=False)
+    @classmethod
+    def _image(cls, value: int, info: ValidationInfo) -> int:
+        return _selected(value, info, cls._images)
+
+    @field_validator("safe_distance", check_fields=False)
+    @classmethod
+    def _distance(cls, value: float) -> float:
+        return _safe_distance(value)
+
+    @field_validator("instruction_progress", check_fields=False)
+    @classmethod
+    def _progress(cls, value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
+        return _at_least_one(value)
+
+
 def _non_empty(value: str, key: str) -> str:
     if not value.strip():
         raise ValueError(f"{key} must not be empty")
@@ -81,16 +107,11 @@ class Subgoal(_Strict):
         return _non_empty(value, "Subgoal")
 
 
-class UpdatedHistory(_Strict):
+class UpdatedHistory(_Checked):
     """The carried history: a trajectory summary and the instruction's progress."""
 
     trajectory_summary: str = Field(alias="Trajectory Summary")
     instruction_progress: tuple[Subgoal, ...] = Field(alias="Instruction Progress")
-
-    @field_validator("instruction_progress")
-    @classmethod
-    def _progress(cls, value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
-        return _at_least_one(value)
 
 
 def _at_least_one(value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
@@ -114,7 +135,7 @@ def _selected(value: int, info: ValidationInfo, default: int) -> int:
     return value
 
 
-class InitialDecision(_Strict):
+class InitialDecision(_Checked):
     """The reply at the first step (12-view panorama)."""
 
     thought: str = Field(alias="Thought")
@@ -123,28 +144,8 @@ class InitialDecision(_Strict):
     trajectory_summary: str = Field(alias="Trajectory Summary")
     instruction_progress: tuple[Subgoal, ...] = Field(alias="Instruction Progress")
 
-    @field_validator("instruction_progress")
-    @classmethod
-    def _progress(cls, value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
-        return _at_least_one(value)
 
-    @field_validator("thought")
-    @classmethod
-    def _thought(cls, value: str) -> str:
-        return _non_empty(value, "Thought")
-
-    @field_validator("selected_image")
-    @classmethod
-    def _image(cls, value: int, info: ValidationInfo) -> int:
-        return _selected(value, info, 12)
-
-    @field_validator("safe_distance")
-    @classmethod
-    def _distance(cls, value: float) -> float:
-        return _safe_distance(value)
-
-
-class StepDecision(_Strict):
+class StepDecision(_Checked):
     """The reply at a frontal step.
 
     ``prediction`` is None exactly when FPBR is off, ``confuse`` is None
@@ -159,21 +160,7 @@ class StepDecision(_Strict):
     safe_distance: float = Field(alias="Safe Distance")
     confuse: bool | None = Field(default=None, alias="Confuse")
     updated_history: UpdatedHistory = Field(alias="Updated History")
-
-    @field_validator("thought")
-    @classmethod
-    def _thought(cls, value: str) -> str:
-        return _non_empty(value, "Thought")
-
-    @field_validator("selected_image")
-    @classmethod
-    def _image(cls, value: int, info: ValidationInfo) -> int:
-        return _selected(value, info, 3)
-
-    @field_validator("safe_distance")
-    @classmethod
-    def _distance(cls, value: float) -> float:
-        return _safe_distance(value)
+    _images: ClassVar[int] = 3
 
     @field_validator("action_option")
     @classmethod
@@ -226,28 +213,13 @@ class StepDecision(_Strict):
         return data
 
 
-class DisambiguationDecision(_Strict):
+class DisambiguationDecision(_Checked):
     """The reply after a Disambiguation panorama."""
 
     thought: str = Field(alias="Thought")
     selected_image: int = Field(alias="Selected Image")
     safe_distance: float = Field(alias="Safe Distance")
     updated_history: UpdatedHistory = Field(alias="Updated History")
-
-    @field_validator("thought")
-    @classmethod
-    def _thought(cls, value: str) -> str:
-        return _non_empty(value, "Thought")
-
-    @field_validator("selected_image")
-    @classmethod
-    def _image(cls, value: int, info: ValidationInfo) -> int:
-        return _selected(value, info, 12)
-
-    @field_validator("safe_distance")
-    @classmethod
-    def _distance(cls, value: float) -> float:
-        return _safe_distance(value)
 
 
 # ----------------------------------------------------------------------------- extraction

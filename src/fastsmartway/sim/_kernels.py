@@ -136,18 +136,18 @@ def render(
 
 
 @njit(cache=True, nogil=True)
-def dijkstra(free, start_row, start_col, resolution, weight):
-    """Distance from one cell over the 8-connected free cells; inf elsewhere.
-
-    A step costs its length in metres times the mean ``weight`` of its two cells (all ones:
-    the geodesic distance; larger near obstacles: a path that keeps its distance).
-    """
-    rows, cols = free.shape
-    dist = np.full((rows, cols), np.inf)
-    if not free[start_row, start_col]:
-        return dist
-    dist[start_row, start_col] = 0.0
-    heap = [(0.0, start_row, start_col)]
+def _relax(passable, dist, resolution, weight):
+    """Dijkstra over 8-connected ``passable`` cells from every cell whose ``dist`` is finite
+    (updated in place). A step costs its length times the mean ``weight`` of its two cells;
+    a diagonal step between two impassable cells is not taken."""
+    rows, cols = passable.shape
+    heap = [(0.0, 0, 0)]
+    heap.pop()
+    for r in range(rows):
+        for c in range(cols):
+            if dist[r, c] < np.inf:
+                heap.append((dist[r, c], r, c))
+    heapq.heapify(heap)
     diagonal = resolution * math.sqrt(2.0)
     while heap:
         d, r, c = heapq.heappop(heap)
@@ -159,15 +159,28 @@ def dijkstra(free, start_row, start_col, resolution, weight):
                     continue
                 nr = r + dr
                 nc = c + dc
-                if nr < 0 or nr >= rows or nc < 0 or nc >= cols or not free[nr, nc]:
+                if nr < 0 or nr >= rows or nc < 0 or nc >= cols or not passable[nr, nc]:
                     continue
-                if dr != 0 and dc != 0 and (not free[r, nc] or not free[nr, c]):
+                if dr != 0 and dc != 0 and (not passable[r, nc] or not passable[nr, c]):
                     continue  # no cutting corners between two blocked cells
                 step = diagonal if dr != 0 and dc != 0 else resolution
                 nd = d + step * 0.5 * (weight[r, c] + weight[nr, nc])
                 if nd < dist[nr, nc]:
                     dist[nr, nc] = nd
                     heapq.heappush(heap, (nd, nr, nc))
+
+
+@njit(cache=True, nogil=True)
+def dijkstra(free, start_row, start_col, resolution, weight):
+    """Distance from one cell over the 8-connected free cells; inf elsewhere.
+
+    A step costs its length in metres times the mean ``weight`` of its two cells (all ones:
+    the geodesic distance; larger near obstacles: a path that keeps its distance).
+    """
+    dist = np.full(free.shape, np.inf)
+    if free[start_row, start_col]:
+        dist[start_row, start_col] = 0.0
+        _relax(free, dist, resolution, weight)
     return dist
 
 
@@ -204,30 +217,6 @@ def components(free):
 @njit(cache=True, nogil=True)
 def clearance(free, resolution):
     """Approximate distance (metres) from every cell to the nearest blocked cell (8-connected)."""
-    rows, cols = free.shape
-    dist = np.full((rows, cols), np.inf)
-    heap = []
-    for r in range(rows):
-        for c in range(cols):
-            if not free[r, c]:
-                dist[r, c] = 0.0
-                heap.append((0.0, r, c))
-    heapq.heapify(heap)
-    diagonal = resolution * math.sqrt(2.0)
-    while heap:
-        d, r, c = heapq.heappop(heap)
-        if d > dist[r, c]:
-            continue
-        for dr in range(-1, 2):
-            for dc in range(-1, 2):
-                if dr == 0 and dc == 0:
-                    continue
-                nr = r + dr
-                nc = c + dc
-                if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
-                    continue
-                nd = d + (diagonal if dr != 0 and dc != 0 else resolution)
-                if nd < dist[nr, nc]:
-                    dist[nr, nc] = nd
-                    heapq.heappush(heap, (nd, nr, nc))
+    dist = np.where(free, np.inf, 0.0)
+    _relax(np.ones(free.shape, np.bool_), dist, resolution, np.ones(free.shape))
     return dist
