@@ -81,17 +81,28 @@ def startup(repeat: int) -> tuple[float, float]:
 
 
 def row(name, describe, reference, vs, config, repeat: int) -> str:
-    """One table row: the describer beside the numpy reference and the read-only pass."""
+    """One table row: the describer beside the numpy reference and the read-only pass.
+
+    The describer and the read-only pass are timed in alternating batches, and the ratio is
+    the median of the per-batch ratios, so that a noisy machine slows both sides alike.
+    """
     depths = tuple(v.depth for v in vs)
     pixels = sum(d.size for d in depths)
     number = max(1, int(2e7 // pixels))
     _kernels.read_once(depths, True)
-    t_describe = median_seconds(lambda: describe(vs), repeat, number)
-    t_read = median_seconds(lambda: _kernels.read_once(depths, True), repeat, number)
+    describe_times, read_times, ratios = [], [], []
+    for _ in range(repeat):
+        t_describe = median_seconds(lambda: describe(vs), 1, number)
+        t_read = median_seconds(lambda: _kernels.read_once(depths, True), 1, number)
+        describe_times.append(t_describe)
+        read_times.append(t_read)
+        ratios.append(t_describe / t_read)
+    t_describe = statistics.median(describe_times)
+    t_read = statistics.median(read_times)
     t_ref = median_seconds(lambda: reference(vs, config), max(3, repeat // 3), 1)
     return (
         f"| {name} | {fmt(t_describe)} | {fmt(t_ref)} | {fmt(t_read)} | "
-        f"{t_ref / t_describe:,.0f}x | {t_describe / t_read:.2f}x |"
+        f"{t_ref / t_describe:,.0f}x | {statistics.median(ratios):.2f}x |"
     )
 
 

@@ -267,6 +267,9 @@ def spatial_sentence(
     return "clear", f"If you {label}, path is clear for moving forward in {printed} meters."
 
 
+_SENTENCES: dict[tuple[str, str, float, float], tuple[Status, str]] = {}
+
+
 def _direction(
     yaw_deg: float,
     label: str,
@@ -275,11 +278,22 @@ def _direction(
     azimuth_range: tuple[float, float],
     config: DescriberConfig,
 ) -> Direction:
+    # the hot path of spatial_sentence: the sentence depends only on the label, the printed
+    # number and the thresholds, so it is built once per combination
     if mean != mean:  # NaN: no column had data
         status, sentence = spatial_sentence(label, None, config)
-        return Direction(yaw_deg, label, None, None, azimuth_range, status, sentence)
-    status, sentence = spatial_sentence(label, mean, config)
-    return Direction(yaw_deg, label, mean, minimum, azimuth_range, status, sentence)
+        return tuple.__new__(
+            Direction, (yaw_deg, label, None, None, azimuth_range, status, sentence)
+        )
+    printed = format(mean, config._number_format)
+    key = (label, printed, config.close_m, config.mid_m)
+    cached = _SENTENCES.get(key)
+    if cached is None:
+        cached = spatial_sentence(label, mean, config)
+        if len(_SENTENCES) > 100_000:
+            _SENTENCES.clear()
+        _SENTENCES[key] = cached
+    return tuple.__new__(Direction, (yaw_deg, label, mean, minimum, azimuth_range, *cached))
 
 
 def _check_config(config: Any) -> DescriberConfig:
