@@ -511,3 +511,10 @@ def test_schema_keys_match_the_models():
     assert set(disambiguation_schema()["schema"]["properties"]) == {
         f.alias for f in DisambiguationDecision.model_fields.values()
     }
+
+
+def test_each_decision_type_exports_its_schema():
+    """InitialDecision, StepDecision and DisambiguationDecision hand out their response schemas."""
+    assert InitialDecision.response_schema(8) == initial_schema(8)
+    assert StepDecision.response_schema("ABE", fpbr=False) == step_schema("ABE", fpbr=False)
+    assert DisambiguationDecision.response_schema() == disambiguation_schema()

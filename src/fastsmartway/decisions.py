@@ -138,6 +138,11 @@ def _selected(value: int, info: ValidationInfo, default: int) -> int:
 class InitialDecision(_Checked):
     """The reply at the first step (12-view panorama)."""
 
+    @classmethod
+    def response_schema(cls, n_images: int = 12) -> dict[str, Any]:
+        """The strict ``json_schema`` entry for ``response_format`` (see :func:`initial_schema`)."""
+        return initial_schema(n_images)
+
     thought: str = Field(alias="Thought")
     selected_image: int = Field(alias="Selected Image")
     safe_distance: float = Field(alias="Safe Distance")
@@ -151,6 +156,13 @@ class StepDecision(_Checked):
     ``prediction`` is None exactly when FPBR is off, ``confuse`` is None
     exactly when Disambiguation is off (the keys are then absent from the JSON).
     """
+
+    @classmethod
+    def response_schema(
+        cls, options: str = OPTIONS, *, fpbr: bool = True, disambiguation: bool = True
+    ) -> dict[str, Any]:
+        """The strict ``json_schema`` entry for ``response_format`` (see :func:`step_schema`)."""
+        return step_schema(options, fpbr=fpbr, disambiguation=disambiguation)
 
     thought: str = Field(alias="Thought")
     prediction: str | None = Field(default=None, alias="Prediction")
@@ -215,6 +227,11 @@ class StepDecision(_Checked):
 
 class DisambiguationDecision(_Checked):
     """The reply after a Disambiguation panorama."""
+
+    @classmethod
+    def response_schema(cls, n_images: int = 12) -> dict[str, Any]:
+        """The strict ``json_schema`` entry for ``response_format`` (see :func:`disambiguation_schema`)."""
+        return disambiguation_schema(n_images)
 
     thought: str = Field(alias="Thought")
     selected_image: int = Field(alias="Selected Image")
