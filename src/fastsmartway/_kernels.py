@@ -7,7 +7,7 @@ input once and hand these kernels clean arrays:
   metres, one per view (a homogeneous tuple, so one call covers all views);
 * ``tables``: a tuple of float64 ``(2, W_i)`` per-column tables (see
   :func:`scan_columns`), computed once per camera;
-* ``params``: float64 ``(n_views, 7)`` rows of
+* ``params``: a tuple of float64 ``(7,)`` rows, one per view, of
   ``fx, fy, cx, cy, height_m, pitch_rad, yaw_rad`` (pitch positive down,
   yaw counter-clockwise positive).
 
@@ -138,6 +138,39 @@ def _scan_view(
 
 
 @njit(cache=True, nogil=True)
+def _view_distances(depth, table, row, bottom_half, min_h, max_h, max_range):
+    """Column distances of one view (see :func:`scan_columns`): float64 ``(W,)``, NaN for no data."""
+    height, width = depth.shape
+    lateral2 = np.empty(width, np.float32)
+    for u in range(width):
+        lateral2[u] = table[1, u]
+    best = np.full(width, max_range * max_range, np.float32)
+    _scan_view(
+        depth, lateral2, best, height // 2 if bottom_half else 0,
+        row[3], row[1], math.cos(row[5]), math.sin(row[5]),
+        row[4], min_h, max_h, max_range,
+    )  # fmt: skip
+    distance = np.empty(width, np.float64)
+    for u in range(width):
+        if best[u] == np.inf:
+            distance[u] = np.nan
+        else:
+            distance[u] = min(math.sqrt(np.float64(best[u])), max_range)
+    return distance
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _azimuth(yaw, offset):
+    """``yaw - offset`` in (-pi, pi], for |yaw| <= pi and |offset| < pi / 2."""
+    a = yaw - offset
+    if a > math.pi:
+        a -= _TWO_PI
+    elif a <= -math.pi:
+        a += _TWO_PI
+    return a
+
+
+@njit(cache=True, nogil=True)
 def scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range):
     """Per-column nearest obstacle of every view.
 
@@ -147,51 +180,28 @@ def scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range):
     ``((u - cx) / fx) ** 2``. They depend only on the camera, so the caller
     computes them once per camera.
 
-    Returns ``(azimuth_rad, distance_m, owner)``, each of length ``sum(W_i)``,
-    views concatenated in order. ``distance_m`` is the minimum ground-plane
+    Returns ``(azimuth_rad, distance_m)``, each of length ``sum(W_i)``, views
+    concatenated in order. ``distance_m`` is the minimum ground-plane
     distance over the column's obstacle points (valid pixels with depth
     within ``max_range`` whose height above the floor lies in
     ``[min_h, max_h]``), ``max_range`` where the column has valid pixels but
     no obstacle, NaN where it has no valid pixel; clipped to ``max_range``.
-    ``owner`` is the index of the view each column came from.
     """
-    n_views = len(depths)
     total = 0
-    for i in range(n_views):
+    for i in range(len(depths)):
         total += depths[i].shape[1]
     azimuth = np.empty(total, np.float64)
     distance = np.empty(total, np.float64)
-    owner = np.empty(total, np.int64)
     start = 0
-    for i in range(n_views):
-        depth = depths[i]
+    for i in range(len(depths)):
         table = tables[i]
-        height, width = depth.shape
-        yaw = wrap_rad(params[i, 6])
-        lateral2 = np.empty(width, np.float32)
-        for u in range(width):
-            lateral2[u] = table[1, u]
-            # |yaw| <= pi and |offset| < pi/2, so one step of wrapping suffices
-            a = yaw - table[0, u]
-            if a > math.pi:
-                a -= _TWO_PI
-            elif a <= -math.pi:
-                a += _TWO_PI
-            azimuth[start + u] = a
-            owner[start + u] = i
-        best = np.full(width, max_range * max_range, np.float32)
-        _scan_view(
-            depth, lateral2, best, height // 2 if bottom_half else 0,
-            params[i, 3], params[i, 1], math.cos(params[i, 5]), math.sin(params[i, 5]),
-            params[i, 4], min_h, max_h, max_range,
-        )  # fmt: skip
-        for u in range(width):
-            if best[u] == np.inf:
-                distance[start + u] = np.nan
-            else:
-                distance[start + u] = min(math.sqrt(np.float64(best[u])), max_range)
-        start += width
-    return azimuth, distance, owner
+        yaw = wrap_rad(params[i][6])
+        values = _view_distances(depths[i], table, params[i], bottom_half, min_h, max_h, max_range)
+        for u in range(values.shape[0]):
+            azimuth[start + u] = _azimuth(yaw, table[0, u])
+            distance[start + u] = values[u]
+        start += values.shape[0]
+    return azimuth, distance
 
 
 @njit(cache=True, nogil=True)
@@ -214,29 +224,44 @@ def read_once(depths, bottom_half):
 
 
 @njit(cache=True, nogil=True)
-def _bin_frontal(azimuth, distance, off_axis, crop, span, n_bins):
+def frontal_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, crop, span, n_bins):
+    """Mean and minimum column distance of each frontal bin, right to left.
+
+    Bin ``k`` covers azimuths ``[-span + k*w, -span + (k+1)*w)`` with
+    ``w = 2*span/n_bins``; the last bin also holds ``+span``. Only columns
+    within ``crop`` of their own view's yaw take part (the column's angle off
+    its optical axis, so no wrapping is involved). NaN where a bin holds no
+    column with data.
+    """
     sums = np.zeros(n_bins, np.float64)
     counts = np.zeros(n_bins, np.int64)
     mins = np.full(n_bins, np.inf)
     bin_width = 2.0 * span / n_bins
-    for c in range(azimuth.shape[0]):
-        value = distance[c]
-        if math.isnan(value):
-            continue
-        if abs(off_axis[c]) > crop:
-            continue
-        a = azimuth[c]
-        if a < -span or a > span:
-            continue
-        k = math.floor((a + span) / bin_width)
-        if k >= n_bins:  # the left edge +span belongs to the leftmost bin
-            k = n_bins - 1
-        sums[k] += value
-        counts[k] += 1
-        if value < mins[k]:
-            mins[k] = value
-    means = np.full(n_bins, np.nan)
-    for k in range(n_bins):
+    for i in range(len(depths)):
+        table = tables[i]
+        yaw = wrap_rad(params[i][6])
+        values = _view_distances(depths[i], table, params[i], bottom_half, min_h, max_h, max_range)
+        for u in range(values.shape[0]):
+            value = values[u]
+            if math.isnan(value) or abs(table[0, u]) > crop:
+                continue
+            a = _azimuth(yaw, table[0, u])
+            if a < -span or a > span:
+                continue
+            k = math.floor((a + span) / bin_width)
+            if k >= n_bins:  # the left edge +span belongs to the leftmost bin
+                k = n_bins - 1
+            sums[k] += value
+            counts[k] += 1
+            if value < mins[k]:
+                mins[k] = value
+    return _means(sums, counts, mins)
+
+
+@njit(cache=True, nogil=True)
+def _means(sums, counts, mins):
+    means = np.full(sums.shape[0], np.nan)
+    for k in range(sums.shape[0]):
         if counts[k] > 0:
             means[k] = sums[k] / counts[k]
         else:
@@ -245,62 +270,22 @@ def _bin_frontal(azimuth, distance, off_axis, crop, span, n_bins):
 
 
 @njit(cache=True, nogil=True)
-def frontal_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, crop, span, n_bins):
-    """Mean and minimum column distance of each frontal bin, right to left.
-
-    Bin ``k`` covers azimuths ``[-span + k*w, -span + (k+1)*w)`` with
-    ``w = 2*span/n_bins``; the last bin also holds ``+span``. Only columns
-    within ``crop`` of their own view's yaw take part. NaN where a bin
-    holds no column with data.
-    """
-    azimuth, distance, _ = scan_columns(
-        depths, tables, params, bottom_half, min_h, max_h, max_range
-    )
-    return _bin_frontal(azimuth, distance, _off_axis(tables), crop, span, n_bins)
-
-
-@njit(cache=True, nogil=True)
-def _off_axis(tables):
-    """The columns' angles off their own view's optical axis, views concatenated.
-
-    A column's azimuth relative to its view's yaw is minus this angle, so
-    ``abs(off_axis) <= crop`` is the paper's centre crop, with no wrapping.
-    """
-    total = 0
-    for i in range(len(tables)):
-        total += tables[i].shape[1]
-    out = np.empty(total, np.float64)
-    start = 0
-    for i in range(len(tables)):
-        width = tables[i].shape[1]
-        out[start : start + width] = tables[i][0]
-        start += width
-    return out
-
-
-@njit(cache=True, nogil=True)
 def panorama_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, half_width):
     """Mean and minimum column distance of each view, over its columns within
     ``half_width`` of the view's yaw; NaN where none has data."""
-    _, distance, owner = scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range)
-    off_axis = _off_axis(tables)
-    n_views = params.shape[0]
+    n_views = len(depths)
     sums = np.zeros(n_views, np.float64)
     counts = np.zeros(n_views, np.int64)
     mins = np.full(n_views, np.inf)
-    for c in range(distance.shape[0]):
-        value = distance[c]
-        i = owner[c]
-        if math.isnan(value) or abs(off_axis[c]) > half_width:
-            continue
-        sums[i] += value
-        counts[i] += 1
-        if value < mins[i]:
-            mins[i] = value
-    means = np.full(n_views, np.nan)
     for i in range(n_views):
-        if counts[i] > 0:
-            means[i] = sums[i] / counts[i]
-        else:
-            mins[i] = np.nan
-    return means, mins
+        table = tables[i]
+        values = _view_distances(depths[i], table, params[i], bottom_half, min_h, max_h, max_range)
+        for u in range(values.shape[0]):
+            value = values[u]
+            if math.isnan(value) or abs(table[0, u]) > half_width:
+                continue
+            sums[i] += value
+            counts[i] += 1
+            if value < mins[i]:
+                mins[i] = value
+    return _means(sums, counts, mins)

@@ -217,7 +217,9 @@ class View:
     pitch_deg: float = 0.0
     rgb: npt.NDArray[np.uint8] | bytes | None = None
     depth_scale: float | None = None
-    _params: tuple[float, ...] = field(init=False, repr=False, compare=False, default=())
+    _params: npt.NDArray[np.float64] | None = field(
+        init=False, repr=False, compare=False, default=None
+    )
     _table: npt.NDArray[np.float64] | None = field(
         init=False, repr=False, compare=False, default=None
     )
@@ -254,7 +256,9 @@ class View:
                 math.radians(pitch),
                 math.radians(yaw),
             )
-            object.__setattr__(self, "_params", rows)
+            params = np.array(rows, dtype=np.float64)
+            params.flags.writeable = False
+            object.__setattr__(self, "_params", params)
             object.__setattr__(self, "_table", _column_table(k.fx, k.cx, k.width, pitch))
             # depth now holds metres: a replace() must not scale it twice
             object.__setattr__(self, "depth_scale", None)

@@ -80,6 +80,9 @@ class DescriberConfig:
         init=False, repr=False, compare=False, default=(True, 0.0, 0.0, 0.0)
     )
     _number_format: str = field(init=False, repr=False, compare=False, default=".1f")
+    _frontal_args: tuple[float, float, int] = field(
+        init=False, repr=False, compare=False, default=(0.0, 0.0, 0)
+    )
 
     def __post_init__(self) -> None:
         floats = (
@@ -135,6 +138,12 @@ class DescriberConfig:
         )
         object.__setattr__(self, "_scan_args", scan)
         object.__setattr__(self, "_number_format", f".{self.decimals}f")
+        frontal = (
+            math.radians(self.frontal_crop_deg),
+            math.radians(self.frontal_span_deg),
+            self.frontal_bins,
+        )
+        object.__setattr__(self, "_frontal_args", frontal)
 
 
 class Direction(NamedTuple):
@@ -305,12 +314,12 @@ def _check_config(config: Any) -> DescriberConfig:
 _KernelInput = tuple[
     tuple[npt.NDArray[np.float32], ...],
     tuple[npt.NDArray[np.float64], ...],
-    npt.NDArray[np.float64],
+    tuple[npt.NDArray[np.float64], ...],
 ]
 
 
 def _kernel_input(views: Any, argument: str) -> _KernelInput:
-    """The depth tuple and parameter rows of ``views``, validated."""
+    """The depth, camera-table and parameter tuples of ``views``, validated."""
     if isinstance(views, View):
         raise InvalidInputError(f"{argument}: expected a sequence of View, got a single View")
     if not isinstance(views, (list, tuple, Sequence)) or len(views) == 0:
@@ -329,11 +338,11 @@ def _kernel_input(views: Any, argument: str) -> _KernelInput:
             raise InvalidInputError(
                 f"{argument}[{index}]: the describer needs depth, but this View has none"
             )
-        assert view._table is not None  # set with depth
         depths.append(view.depth)
         tables.append(view._table)
         rows.append(view._params)
-    return tuple(depths), tuple(tables), np.array(rows, dtype=np.float64)
+    # each View computed its camera table and parameter row when it was made
+    return tuple(depths), tuple(tables), tuple(rows)  # type: ignore[arg-type]
 
 
 def column_distances(view: View, config: DescriberConfig | None = None) -> ColumnScan:
@@ -351,7 +360,7 @@ def column_distances(view: View, config: DescriberConfig | None = None) -> Colum
             is not a DescriberConfig.
     """
     config = _DEFAULT_CONFIG if config is None else _check_config(config)
-    azimuth, distance, _ = _kernels.scan_columns(*_kernel_input([view], "view"), *config._scan_args)
+    azimuth, distance = _kernels.scan_columns(*_kernel_input([view], "view"), *config._scan_args)
     azimuth_deg = np.degrees(azimuth)
     azimuth_deg.flags.writeable = False
     distance.flags.writeable = False
@@ -409,19 +418,17 @@ def describe_frontal(
     """
     config = _DEFAULT_CONFIG if config is None else _check_config(config)
     means, mins = _kernels.frontal_bins(
-        *_kernel_input(views, "views"),
-        *config._scan_args,
-        math.radians(config.frontal_crop_deg),
-        math.radians(config.frontal_span_deg),
-        config.frontal_bins,
+        *_kernel_input(views, "views"), *config._scan_args, *config._frontal_args
     )
     layout = _frontal_layout(config.frontal_span_deg, config.frontal_bins)
     # kernel bins run right to left, the description left to right
-    mean_list = means.tolist()[::-1]
-    min_list = mins.tolist()[::-1]
     directions = tuple(
-        _direction(yaw, label, mean_list[j], min_list[j], span, config)
-        for j, (yaw, label, span) in enumerate(layout)
+        [
+            _direction(yaw, label, mean, minimum, span, config)
+            for (yaw, label, span), mean, minimum in zip(
+                layout, reversed(means.tolist()), reversed(mins.tolist()), strict=True
+            )
+        ]
     )
     return SpatialDescription("frontal", directions)
 
