@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .camera import wrap_deg
 from .decisions import (
     OPTIONS,
     DisambiguationDecision,
@@ -221,13 +222,9 @@ def observe_objects(state: State, tags: Sequence[Sequence[str]], limit: int) -> 
     return dataclasses.replace(state, observed_objects=kept)
 
 
-def _wrap(angle_deg: float) -> float:
-    return angle_deg - 360.0 * math.ceil((angle_deg - 180.0) / 360.0)
-
-
 def _direction_at(description: SpatialDescription, azimuth_deg: float) -> Direction | None:
     """The described direction whose azimuth range holds ``azimuth_deg`` (None: outside)."""
-    azimuth = _wrap(azimuth_deg)
+    azimuth = wrap_deg(azimuth_deg)
     for direction in description.directions:
         low, high = direction.azimuth_range_deg
         if low <= azimuth < high or (
@@ -348,7 +345,7 @@ def _panorama(
             f"outcome: Selected Image {decision.selected_image} but only "
             f"{min(len(config.panorama_yaws_deg), len(description.directions))} panorama views were described"
         )
-    turn = _wrap(config.panorama_yaws_deg[index])
+    turn = wrap_deg(config.panorama_yaws_deg[index])
     forward, clamps = _forward(decision.safe_distance, description.directions[index], config)
     if isinstance(decision, InitialDecision):
         history = UpdatedHistory(
@@ -424,4 +421,4 @@ def _step(
         # the clearance is checked where the robot will actually drive (after any anti-stuck turn)
         forward, clamps = _forward(requested, _direction_at(description, turn), config)
     state = _after_decision(state, config, phase=Phase.STEP, **carried)
-    return Transition(state, Move(_wrap(turn), forward), clamps, tuple(notes))
+    return Transition(state, Move(wrap_deg(turn), forward), clamps, tuple(notes))

@@ -18,7 +18,12 @@ import numpy.typing as npt
 
 from .errors import InvalidInputError
 
-__all__ = ["Intrinsics", "View"]
+__all__ = ["Intrinsics", "View", "wrap_deg"]
+
+
+def wrap_deg(angle_deg: float) -> float:
+    """``angle_deg`` moved into (-180, 180], where the package compares azimuths and yaws."""
+    return angle_deg - 360.0 * math.ceil((angle_deg - 180.0) / 360.0)
 
 
 def _finite(name: str, value: Any) -> float:

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _kernels
-from .camera import Intrinsics, View
+from .camera import Intrinsics, View, wrap_deg
 from .errors import InvalidInputError
 
 __all__ = [
@@ -227,11 +227,6 @@ class ColumnScan:
 def _format_angle(angle_deg: float) -> str:
     rounded = round(angle_deg, 1)
     return str(int(rounded)) if rounded.is_integer() else f"{rounded:.1f}"
-
-
-def _wrap_deg(angle_deg: float) -> float:
-    """``angle_deg`` moved into (-180, 180]."""
-    return angle_deg - 360.0 * math.ceil((angle_deg - 180.0) / 360.0)
 
 
 @functools.lru_cache(maxsize=1024)
@@ -457,7 +452,7 @@ def describe_panorama(
     min_list = mins.tolist()
     directions = []
     for i, view in enumerate(views):
-        yaw = _wrap_deg(view.yaw_deg)
+        yaw = wrap_deg(view.yaw_deg)
         directions.append(
             _direction(
                 yaw,

@@ -16,7 +16,7 @@ from typing import Any
 
 from . import agent
 from .agent import AgentConfig, Failure, Phase, State, Transition
-from .camera import View
+from .camera import View, wrap_deg
 from .decisions import (
     disambiguation_schema,
     initial_schema,
@@ -66,7 +66,7 @@ def _error_text(err: BaseException) -> str:
 
 
 def _same_yaw(a: float, b: float) -> bool:
-    return abs((a - b + 180.0) % 360.0 - 180.0) < 1e-6
+    return abs(wrap_deg(a - b)) < 1e-6
 
 
 class _EpisodeEndedError(Exception):

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .camera import Intrinsics, View
+from .camera import Intrinsics, View, wrap_deg
 from .errors import MLLMError
 from .prompt import Message, Prompt, TextPart
 from .protocols import Command, Completion, MotionResult, Move, Pose, Stop, Usage
@@ -131,7 +131,7 @@ class FixedSensor:
             raise RuntimeError(f"FixedSensor: told to fail at call {self.fail_at_call}")
         out = []
         for yaw in yaws_deg:
-            match = [v for v in self.views if abs((v.yaw_deg - yaw + 180.0) % 360.0 - 180.0) < 1e-6]
+            match = [v for v in self.views if abs(wrap_deg(v.yaw_deg - yaw)) < 1e-6]
             if match:
                 out.append(match[0])
             elif self.default_depth_m is not None:
@@ -168,7 +168,7 @@ class RecordingRobot:
         collided = self._moves in self.collide_at
         moved = command.forward_m / 2.0 if collided else command.forward_m
         turned = self.yaw_deg + command.turn_deg
-        self.yaw_deg = turned - 360.0 * math.ceil((turned - 180.0) / 360.0)  # in (-180, 180]
+        self.yaw_deg = wrap_deg(turned)
         self.x += moved * math.cos(math.radians(self.yaw_deg))
         self.y += moved * math.sin(math.radians(self.yaw_deg))
         return MotionResult(command.turn_deg, moved, collided)
@@ -238,7 +238,7 @@ def check_sensor(sensor: Any) -> None:
                 isinstance(view, View), f"observe() returned a {type(view).__name__}, not a View"
             )
             _require(
-                abs((view.yaw_deg - yaw + 180.0) % 360.0 - 180.0) < 1e-6,
+                abs(wrap_deg(view.yaw_deg - yaw)) < 1e-6,
                 f"asked yaw {yaw}, got {view.yaw_deg}",
             )
             _require(view.depth is not None, f"the view at yaw {yaw} has no depth")

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..camera import wrap_deg
 from ..prompt import Prompt
 from ..protocols import Completion, Usage
 from ..r2r import habitat_to_world
@@ -168,7 +169,7 @@ class OracleMLLM:
             if clear_line(sim.grid, here, b, 0.25):
                 target = b
         bearing = math.degrees(math.atan2(target[1] - sim.y, target[0] - sim.x))
-        turn = (bearing - sim.yaw_deg + 180.0) % 360.0 - 180.0
+        turn = wrap_deg(bearing - sim.yaw_deg)
         return turn, math.dist(here, target), remaining
 
     def complete(
@@ -183,9 +184,7 @@ class OracleMLLM:
         thought = f"The goal is {remaining:.1f} m away along the shortest path; it lies {turn:+.0f} degrees from my heading."
         if phase in ("initial", "disambiguation"):
             yaws = self.panorama_yaws_deg[:images]
-            image = 1 + min(
-                range(len(yaws)), key=lambda i: abs((yaws[i] - turn + 180.0) % 360.0 - 180.0)
-            )
+            image = 1 + min(range(len(yaws)), key=lambda i: abs(wrap_deg(yaws[i] - turn)))
             text = _reply(
                 phase, fpbr, disambiguation, thought=thought, image=image, safe=min(ahead, 2.5)
             )

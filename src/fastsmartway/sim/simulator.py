@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from ..camera import Intrinsics, View
+from ..camera import Intrinsics, View, wrap_deg
 from ..errors import InvalidInputError
 from ..protocols import Command, MotionResult, Pose, Stop
 from ..r2r import Episode, habitat_to_world, habitat_yaw_deg, world_to_habitat
@@ -155,12 +155,10 @@ class Simulator:
     def render(
         self, yaw_deg: float, size_px: int, x: float | None = None, y: float | None = None
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int16], npt.NDArray[np.float32]]:
-        """z-depth, labels and shade of a level view at world yaw ``yaw_deg`` (square, 90 degree HFOV)."""
-        k = (
-            Intrinsics.from_hfov(size_px, size_px, 90.0)
-            if size_px != self.depth_intrinsics.width
-            else self.depth_intrinsics
-        )
+        """z-depth, labels and shade of a level square view at world yaw ``yaw_deg``, with the
+        depth or RGB sensor's intrinsics when ``size_px`` is one of theirs (else 90 degrees HFOV)."""
+        known = {k.width: k for k in (self.depth_intrinsics, self.rgb_intrinsics)}
+        k = known.get(size_px) or Intrinsics.from_hfov(size_px, size_px, 90.0)
         images: tuple[npt.NDArray[np.float32], npt.NDArray[np.int16], npt.NDArray[np.float32]] = _kernels.render(
             self._boxes, self._box_labels, self._rooms, self._room_labels, size_px, size_px,
             k.fx, k.fy, k.cx, k.cy, self.x if x is None else x, self.y if y is None else y,
@@ -207,7 +205,7 @@ class Simulator:
         if isinstance(command, Stop):
             return MotionResult(0.0, 0.0, False)
         turned = self.yaw_deg + command.turn_deg
-        self.yaw_deg = turned - 360.0 * math.ceil((turned - 180.0) / 360.0)  # in (-180, 180]
+        self.yaw_deg = wrap_deg(turned)
         heading = math.radians(self.yaw_deg)
         dx, dy = math.cos(heading), math.sin(heading)
         travelled, collided = 0.0, False
