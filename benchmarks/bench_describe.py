@@ -4,9 +4,9 @@ Run with ``nox -s bench`` (or ``python benchmarks/bench_describe.py`` with the
 package installed). Prints a Markdown table for docs/performance.md.
 
 Baselines measured beside each case, on the same inputs:
-* the numpy reference of the tests (``tests/naive.py``, SPEC.md followed literally);
+* the numpy reference of the tests (``tests/naive.py``, docs/design.md followed literally);
 * a numba loop that reads every pixel the describer reads, once, and sums it
-  per column (``_kernels.read_once``): the floor of any scan.
+  per column (``read_once``): the floor of any scan.
 """
 
 from __future__ import annotations
@@ -20,13 +20,32 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 import fastsmartway as fsw
 from _timing import median_seconds
-from fastsmartway import _kernels
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import naive
+
+
+@njit(cache=True, nogil=True)
+def read_once(depths, bottom_half):
+    """Sum every pixel the describer reads, once: the floor of what a scan can cost.
+
+    The read-only baseline of the table (a benchmark kernel, not shipped in the package).
+    """
+    total = np.float32(0.0)
+    for i in range(len(depths)):
+        depth = depths[i]
+        height, width = depth.shape
+        acc = np.zeros(width, np.float32)
+        for v in range(height // 2 if bottom_half else 0, height):
+            row = depth[v]
+            for u in range(width):
+                acc[u] += row[u]
+        total += acc.sum()
+    return total
 
 
 def room_depth(intrinsics: fsw.Intrinsics, yaw_deg: float, seed: int) -> np.ndarray:
@@ -89,11 +108,11 @@ def row(name, describe, reference, vs, config, repeat: int) -> str:
     depths = tuple(v.depth for v in vs)
     pixels = sum(d.size for d in depths)
     number = max(1, int(2e7 // pixels))
-    _kernels.read_once(depths, True)
+    read_once(depths, True)
     describe_times, read_times, ratios = [], [], []
     for _ in range(repeat):
         t_describe = median_seconds(lambda: describe(vs), 1, number)
-        t_read = median_seconds(lambda: _kernels.read_once(depths, True), 1, number)
+        t_read = median_seconds(lambda: read_once(depths, True), 1, number)
         describe_times.append(t_describe)
         read_times.append(t_read)
         ratios.append(t_describe / t_read)

@@ -1,4 +1,4 @@
-"""Compare exact DTW (fastsmartway.metrics.dtw) with fastdtw (VLN-CE's default, radius 1).
+"""Compare exact DTW (fastsmartway.eval.metrics.dtw) with fastdtw (VLN-CE's default, radius 1).
 
 fastdtw is not a dependency: ``pip install fastdtw`` first, then
 ``python benchmarks/compare_fastdtw.py``. Figures are in docs/evaluation.md.
@@ -9,7 +9,7 @@ import math
 import numpy as np
 from fastdtw import fastdtw
 
-from fastsmartway.metrics import dtw
+from fastsmartway.eval.metrics import dtw
 
 
 def euclid(a, b):

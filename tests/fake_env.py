@@ -10,8 +10,8 @@ import math
 
 import replies
 from fastsmartway import Episode, MotionResult, Navigator, Stop
-from fastsmartway.metrics import euclidean_distance
-from fastsmartway.r2r import habitat_yaw_deg, world_to_habitat, yaw_to_habitat_rotation
+from fastsmartway.episode import habitat_yaw_deg, world_to_habitat, yaw_to_habitat_rotation
+from fastsmartway.eval.metrics import euclidean_distance
 from fastsmartway.testing import FixedSensor, ScriptedMLLM
 
 

@@ -1,4 +1,4 @@
-"""A slow, literal numpy twin of the spatial describer (SPEC.md section 2).
+"""A slow, literal numpy twin of the spatial describer (`docs/design.md`, "Describer", and `docs/conventions.md`).
 
 Written from the specification, not from the kernels: every step is the
 formula of ``docs/conventions.md`` evaluated on whole arrays in float64. The
@@ -21,7 +21,7 @@ def wrap_deg(angle):
 
 
 def column_values(view: View, config: DescriberConfig):
-    """(azimuth_deg, distance_m) per column, following SPEC.md 1 and 2.1 literally."""
+    """(azimuth_deg, distance_m) per column, following docs/conventions.md and docs/design.md literally."""
     k = view.intrinsics
     depth = np.asarray(view.depth, dtype=np.float64)
     height, width = depth.shape
@@ -55,7 +55,7 @@ def column_values(view: View, config: DescriberConfig):
 
 
 def label(yaw_deg: float) -> str:
-    """SPEC.md 2.3 labels; angles printed to 0.1 degree without a trailing ".0"."""
+    """The labels of docs/describer.md; angles printed to 0.1 degree without a trailing ".0"."""
     yaw = yaw_deg % 360.0
 
     def angle(a: float) -> str:

@@ -1,4 +1,4 @@
-"""Valid reply texts for scripted MLLMs, built from the SPEC.md keys."""
+"""Valid reply texts for scripted MLLMs, built from the keys of docs/design.md ("Replies")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The pure transition function as a table of cases: every rule of SPEC.md section 6."""
+"""The pure transition function as a table of cases: every rule of docs/design.md ("Agent")."""
 
 from __future__ import annotations
 

@@ -147,9 +147,39 @@ def test_bad_arguments_fail_cleanly(args, tmp_path):
     assert done.stderr.startswith("fastsmartway")
 
 
-@pytest.mark.parametrize("command", ["demo", "eval", "describe", "prompt"])
+@pytest.mark.parametrize("command", ["demo", "eval", "describe", "prompt", "warmup"])
 def test_every_command_has_help(command):
     """--help works for every command."""
     done = run(command, "--help")
     assert done.returncode == 0
     assert "usage:" in done.stdout
+
+
+def test_warmup_compiles_the_kernels_a_run_needs():
+    """warmup: exit 0 and one line; afterwards the describer, DTW and simulator kernels have code."""
+    done = run("warmup")
+    assert done.returncode == 0, done.stderr
+    assert "kernels compiled or loaded from cache" in done.stdout
+    code = (
+        "import fastsmartway\n"
+        "fastsmartway.warmup()\n"
+        "from fastsmartway import _kernels\n"
+        "from fastsmartway.eval import _dtw\n"
+        "from fastsmartway.sim import _kernels as sim_kernels\n"
+        "print(bool(_kernels.frontal_bins.signatures), bool(_dtw.dtw_distance.signatures),"
+        " bool(sim_kernels.render.signatures))\n"
+    )
+    check = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+    )
+    assert check.stdout.split() == ["True", "True", "True"], check.stderr
+
+
+def test_demo_run_twice_into_the_same_folder(tmp_path):
+    """The demo replaces its own trace; it never appends to or interleaves with the previous one."""
+    for _ in range(2):
+        done = run("demo", "--seed", "1", "--out", str(tmp_path))
+        assert done.returncode == 0, done.stderr
+    from fastsmartway import read_trace
+
+    assert read_trace(tmp_path / "trace.jsonl").result is not None

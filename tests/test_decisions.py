@@ -6,8 +6,7 @@ import copy
 import json
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
+from hypothesis import given, strategies as st
 
 from fastsmartway import (
     DecisionParseError,
@@ -20,6 +19,7 @@ from fastsmartway import (
     parse_disambiguation,
     parse_initial,
     parse_step,
+    reply_keys,
     step_schema,
 )
 
@@ -513,8 +513,13 @@ def test_schema_keys_match_the_models():
     }
 
 
-def test_each_decision_type_exports_its_schema():
-    """InitialDecision, StepDecision and DisambiguationDecision hand out their response schemas."""
-    assert InitialDecision.response_schema(8) == initial_schema(8)
-    assert StepDecision.response_schema("ABE", fpbr=False) == step_schema("ABE", fpbr=False)
-    assert DisambiguationDecision.response_schema() == disambiguation_schema()
+@pytest.mark.parametrize("fpbr", [True, False])
+@pytest.mark.parametrize("disambiguation", [True, False])
+def test_reply_keys_are_the_schemas_keys_in_order(fpbr, disambiguation):
+    """reply_keys() lists each phase's top-level keys in the order its JSON Schema requires them."""
+    step = step_schema(fpbr=fpbr, disambiguation=disambiguation)["schema"]["required"]
+    assert list(reply_keys("step", fpbr=fpbr, disambiguation=disambiguation)) == step
+    assert list(reply_keys("initial")) == initial_schema()["schema"]["required"]
+    assert list(reply_keys("disambiguation")) == disambiguation_schema()["schema"]["required"]
+    with pytest.raises(InvalidInputError, match="phase"):
+        reply_keys("tagging")

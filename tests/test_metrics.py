@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
+from hypothesis import given, strategies as st
 
 from fastsmartway import InvalidInputError
-from fastsmartway.metrics import (
+from fastsmartway.eval.metrics import (
     dtw,
     euclidean_distance,
     navigation_error,

@@ -11,6 +11,7 @@ from fastsmartway import (
     AgentConfig,
     Completion,
     MLLMError,
+    MotionResult,
     Move,
     NavigationError,
     Navigator,
@@ -176,7 +177,7 @@ def test_reask_recovers_from_a_bad_reply():
     record = result.records[1]
     assert record.replies == ["I would go forward.", replies.step("A", 2, 1.0)]
     assert record.problems == [["reply: no JSON object found; answer with one JSON object"]]
-    assert record.decision["Action Option"] == "A"
+    assert record.decision.action_option == "A"
     second = mllm.prompts[2]
     assert second.messages[-2].role == "assistant"
     assert "no JSON object found" in second.messages[-1].text
@@ -229,9 +230,9 @@ def test_robot_collision_is_recorded():
     robot = RecordingRobot(collide_at={2})
     mllm = ScriptedMLLM([replies.initial(1), replies.step("A", 2, 1.0), replies.step("E")])
     result = navigator([], mllm=mllm, robot=robot, sensor=changing_sensor()).run(INSTRUCTION)
-    assert result.records[1].motion == {"turned_deg": 0.0, "moved_m": 0.5, "collided": True}
+    assert result.records[1].motion == MotionResult(0.0, 0.5, collided=True)
     assert "the robot reported a collision" in result.records[1].notes
-    assert result.records[1].pose["x"] == pytest.approx(2.5)
+    assert result.records[1].pose.x == pytest.approx(2.5)
     assert result.stop_called
 
 

@@ -12,14 +12,17 @@ import fastsmartway
 PUBLIC = [
     "ACTION_OPTIONS",
     "MLLM",
+    "ActionOption",
     "AgentConfig",
     "AuthenticationError",
     "BadResponseError",
     "Clamp",
     "ColumnScan",
+    "Command",
     "Completion",
     "DatasetError",
     "DecisionParseError",
+    "DecisionTimeoutError",
     "DescriberConfig",
     "Direction",
     "DisambiguationContext",
@@ -53,6 +56,7 @@ PUBLIC = [
     "Prompt",
     "PromptLibrary",
     "RateLimitError",
+    "RecordingError",
     "RecordingMLLM",
     "ReplayMLLM",
     "ReplayMissError",
@@ -96,11 +100,13 @@ PUBLIC = [
     "parse_step",
     "read_trace",
     "reask",
+    "reply_keys",
     "run_episode",
     "spatial_sentence",
     "step_schema",
     "transition",
     "warmup",
+    "wrap_deg",
 ]
 
 
@@ -151,15 +157,50 @@ def test_unknown_attribute_is_an_attribute_error():
         fastsmartway.describe_frontall  # noqa: B018
 
 
-def test_installed_package_ships_prompts_and_py_typed():
-    """The package under test is the built one: prompts/ is inside it as package data, with py.typed."""
+def test_installed_package_finds_its_prompts_and_ships_py_typed():
+    """Wheel or editable install: the package's template folder holds every template; py.typed ships."""
+    from fastsmartway.render import _default_template_dir
+
     package = resources.files("fastsmartway")
-    assert package.joinpath("prompts").is_dir()
     assert package.joinpath("py.typed").is_file()
+    folder = _default_template_dir()
     for name in ("task.j2", "initial.j2", "step.j2", "disambiguation.j2", "tagging.j2", "reask.j2"):
-        assert package.joinpath("prompts", name).is_file(), name
+        assert os.path.isfile(os.path.join(folder, name)), name
 
 
 def test_version_is_known():
     """The installed distribution reports its version."""
+    assert fastsmartway.__version__[0].isdigit()
+
+
+def test_the_api_stub_is_read_as_python_reads_it():
+    """__init__.py's scan of __init__.pyi finds exactly the names an ast parse of the stub finds."""
+    import ast
+    from pathlib import Path
+
+    stub = Path(fastsmartway.__file__).with_name("__init__.pyi").read_text(encoding="utf-8")
+    parsed = {
+        alias.asname: node.module
+        for node in ast.parse(stub).body
+        if isinstance(node, ast.ImportFrom) and node.module != "_version"
+        for alias in node.names
+    }
+    assert all(alias for alias in parsed)  # every name re-exported explicitly ("name as name")
+    assert parsed == fastsmartway._MODULE_OF
+    assert sorted(fastsmartway.__all__) == sorted(parsed)
+
+
+def test_the_version_needs_no_package_metadata():
+    """__version__ comes from _version.py; no module of the package reads distribution metadata."""
+    from pathlib import Path
+
+    package = Path(fastsmartway.__file__).parent
+    readers = [
+        str(path.relative_to(package))
+        for path in package.rglob("*.py")
+        if "importlib.metadata" in path.read_text(encoding="utf-8")
+        or "from importlib import metadata" in path.read_text(encoding="utf-8")
+    ]
+    assert readers == []
+    assert fastsmartway.__version__ == fastsmartway._version.__version__
     assert fastsmartway.__version__[0].isdigit()

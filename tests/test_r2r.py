@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fastsmartway import DatasetError, load_r2r_ce
-from fastsmartway.r2r import (
+from fastsmartway.episode import (
     habitat_forward,
     habitat_to_world,
     habitat_yaw_deg,

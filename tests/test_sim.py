@@ -10,7 +10,7 @@ import pytest
 
 import fastsmartway as fsw
 from fastsmartway import InvalidInputError, Move, describe_frontal, sim
-from fastsmartway.r2r import world_to_habitat, yaw_to_habitat_rotation
+from fastsmartway.episode import world_to_habitat, yaw_to_habitat_rotation
 from fastsmartway.testing import check_robot, check_sensor
 
 T = 0.05  # half a wall's thickness
@@ -195,7 +195,7 @@ def test_generated_scenes_and_episodes(seed):
     assert np.all(steps <= 0.25 + 1e-6)
     assert episode.instruction.endswith(".")
     for point in episode.gt_locations:
-        x, y, _ = fsw.r2r.habitat_to_world(point)
+        x, y, _ = fsw.episode.habitat_to_world(point)
         assert world.grid.is_free(x, y)
 
 

@@ -1,211 +1,63 @@
 """fastsmartway: zero-shot vision-and-language navigation from three frontal RGB-D views.
 
-The public surface is :data:`__all__`. Importing the package compiles
-nothing and reads no environment; call :func:`warmup` to compile (or load)
-the numba kernels before the first request. The prompt and decision modules
-(jinja2, pydantic) are imported on first use of one of their names, so a
-robot stack that only describes depth does not pay for them at start-up.
+The public surface is :data:`__all__`: every name is importable from here
+(``docs/architecture.md``). It is listed once, in ``__init__.pyi``, which type
+checkers read and this module reads at import to learn where each name lives.
+Importing the package compiles nothing and reads no environment; call
+:func:`warmup` (or run ``fastsmartway warmup``) to compile the numba kernels
+once. The geometry, the describer and the errors are imported with the
+package; everything else on first use of one of its names, so a robot stack
+that only describes depth does not pay for jinja2, pydantic or httpx.
 """
 
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version
-from typing import TYPE_CHECKING, Any
+import os
+import re
+from typing import Any
 
-from .camera import Intrinsics, View
-from .describe import (
-    ColumnScan,
-    DescriberConfig,
-    Direction,
-    SpatialDescription,
-    column_distances,
-    describe_frontal,
-    describe_panorama,
-    direction_label,
-    spatial_sentence,
-    warmup,
-)
-from .errors import (
-    AuthenticationError,
-    BadResponseError,
-    DatasetError,
-    DecisionParseError,
-    FastSmartWayError,
-    InvalidInputError,
-    MLLMConnectionError,
-    MLLMError,
-    MLLMTimeoutError,
-    NavigationError,
-    RateLimitError,
-    ReplayMissError,
-    RequestRejectedError,
-    RetriesExhaustedError,
-    ServerError,
-    TemplateError,
-    TraceError,
-)
+from ._version import __version__ as __version__
 
-if TYPE_CHECKING:
-    from .agent import (
-        AgentConfig,
-        Clamp,
-        Failure,
-        Phase,
-        State,
-        Transition,
-        transition,
-    )
-    from .client import (
-        OpenAIChat,
-        RetryPolicy,
-    )
-    from .decisions import (
-        DisambiguationDecision,
-        InitialDecision,
-        StepDecision,
-        Subgoal,
-        UpdatedHistory,
-        disambiguation_schema,
-        initial_schema,
-        parse_disambiguation,
-        parse_initial,
-        parse_step,
-        step_schema,
-    )
-    from .evaluation import (
-        Environment,
-        EpisodeRow,
-        Report,
-        evaluate,
-        run_episode,
-    )
-    from .images import (
-        encode_jpeg,
-    )
-    from .navigator import (
-        Navigator,
-    )
-    from .prompt import ImagePart, Message, Prompt, TextPart
-    from .prompts import (
-        ACTION_OPTIONS,
-        DisambiguationContext,
-        InitialContext,
-        Observation,
-        PromptLibrary,
-        StepContext,
-        TaggingContext,
-        reask,
-    )
-    from .protocols import (
-        MLLM,
-        Completion,
-        MotionResult,
-        Move,
-        NoTagger,
-        Pose,
-        PoseReporter,
-        Robot,
-        Sensor,
-        Stop,
-        Tagger,
-        Usage,
-    )
-    from .r2r import (
-        Episode,
-        load_r2r_ce,
-    )
-    from .records import (
-        EpisodeResult,
-        StageTimings,
-        StepRecord,
-    )
-    from .replay import (
-        RecordingMLLM,
-        ReplayMLLM,
-    )
-    from .tagger import (
-        MLLMTagger,
-    )
-    from .traces import (
-        Trace,
-        TraceWriter,
-        read_trace,
-    )
+_EAGER = ("camera", "describe", "errors")
+"""Modules imported with the package (the rest load on first use)."""
 
-try:
-    __version__ = version("fastsmartway")
-except PackageNotFoundError:  # pragma: no cover - running from an uninstalled tree
-    __version__ = "0+unknown"
 
-_LAZY = {
-    "ACTION_OPTIONS": "prompts",
-    "AgentConfig": "agent",
-    "Clamp": "agent",
-    "Completion": "protocols",
-    "DisambiguationContext": "prompts",
-    "DisambiguationDecision": "decisions",
-    "Environment": "evaluation",
-    "Episode": "r2r",
-    "EpisodeResult": "records",
-    "EpisodeRow": "evaluation",
-    "Failure": "agent",
-    "ImagePart": "prompt",
-    "InitialContext": "prompts",
-    "InitialDecision": "decisions",
-    "MLLM": "protocols",
-    "MLLMTagger": "tagger",
-    "Message": "prompt",
-    "MotionResult": "protocols",
-    "Move": "protocols",
-    "Navigator": "navigator",
-    "NoTagger": "protocols",
-    "Observation": "prompts",
-    "OpenAIChat": "client",
-    "Phase": "agent",
-    "Pose": "protocols",
-    "PoseReporter": "protocols",
-    "Prompt": "prompt",
-    "PromptLibrary": "prompts",
-    "RecordingMLLM": "replay",
-    "ReplayMLLM": "replay",
-    "Report": "evaluation",
-    "RetryPolicy": "client",
-    "Robot": "protocols",
-    "Sensor": "protocols",
-    "StageTimings": "records",
-    "State": "agent",
-    "StepContext": "prompts",
-    "StepDecision": "decisions",
-    "StepRecord": "records",
-    "Stop": "protocols",
-    "Subgoal": "decisions",
-    "Tagger": "protocols",
-    "TaggingContext": "prompts",
-    "TextPart": "prompt",
-    "Trace": "traces",
-    "TraceWriter": "traces",
-    "Transition": "agent",
-    "UpdatedHistory": "decisions",
-    "Usage": "protocols",
-    "disambiguation_schema": "decisions",
-    "encode_jpeg": "images",
-    "evaluate": "evaluation",
-    "initial_schema": "decisions",
-    "load_r2r_ce": "r2r",
-    "parse_disambiguation": "decisions",
-    "parse_initial": "decisions",
-    "parse_step": "decisions",
-    "read_trace": "traces",
-    "reask": "prompts",
-    "run_episode": "evaluation",
-    "step_schema": "decisions",
-    "transition": "agent",
-}
+def _read_api() -> dict[str, str]:
+    """Public name -> module, from the stub's ``from .module import (name as name, ...)`` blocks.
+
+    A two-pattern scan rather than ``ast`` keeps the import light; the stub's layout is fixed
+    by ``ruff format`` and tests/test_package.py checks this scan against ``ast``.
+    """
+    path = os.path.join(os.path.dirname(__file__), "__init__.pyi")
+    with open(path, encoding="utf-8") as stub:
+        text = stub.read()
+    api = {}
+    for block in re.finditer(r"^from \.(\w+) import \(\n(.*?)^\)", text, re.M | re.S):
+        if block.group(1) != "_version":
+            for name in re.findall(r"^    (\w+) as \1,$", block.group(2), re.M):
+                api[name] = block.group(1)
+    return api
+
+
+_MODULE_OF = _read_api()
+
+
+def _api_order(name: str) -> tuple[int, str]:
+    """Constants, then classes, then functions; each group sorted (ruff's RUF022 order)."""
+    return (0 if name.isupper() else 1 if name[0].isupper() else 2, name)
+
+
+__all__ = sorted(_MODULE_OF, key=_api_order)
+
+for _name, _module in _MODULE_OF.items():
+    if _module in _EAGER:
+        globals()[_name] = getattr(importlib.import_module(f".{_module}", __name__), _name)
+del _name, _module
 
 
 def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
+    module = _MODULE_OF.get(name)
     if module is None:
         raise AttributeError(f"module 'fastsmartway' has no attribute {name!r}")
     value = getattr(importlib.import_module(f".{module}", __name__), name)
@@ -214,99 +66,4 @@ def __getattr__(name: str) -> Any:
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
-
-
-__all__ = [
-    "ACTION_OPTIONS",
-    "MLLM",
-    "AgentConfig",
-    "AuthenticationError",
-    "BadResponseError",
-    "Clamp",
-    "ColumnScan",
-    "Completion",
-    "DatasetError",
-    "DecisionParseError",
-    "DescriberConfig",
-    "Direction",
-    "DisambiguationContext",
-    "DisambiguationDecision",
-    "Environment",
-    "Episode",
-    "EpisodeResult",
-    "EpisodeRow",
-    "Failure",
-    "FastSmartWayError",
-    "ImagePart",
-    "InitialContext",
-    "InitialDecision",
-    "Intrinsics",
-    "InvalidInputError",
-    "MLLMConnectionError",
-    "MLLMError",
-    "MLLMTagger",
-    "MLLMTimeoutError",
-    "Message",
-    "MotionResult",
-    "Move",
-    "NavigationError",
-    "Navigator",
-    "NoTagger",
-    "Observation",
-    "OpenAIChat",
-    "Phase",
-    "Pose",
-    "PoseReporter",
-    "Prompt",
-    "PromptLibrary",
-    "RateLimitError",
-    "RecordingMLLM",
-    "ReplayMLLM",
-    "ReplayMissError",
-    "Report",
-    "RequestRejectedError",
-    "RetriesExhaustedError",
-    "RetryPolicy",
-    "Robot",
-    "Sensor",
-    "ServerError",
-    "SpatialDescription",
-    "StageTimings",
-    "State",
-    "StepContext",
-    "StepDecision",
-    "StepRecord",
-    "Stop",
-    "Subgoal",
-    "Tagger",
-    "TaggingContext",
-    "TemplateError",
-    "TextPart",
-    "Trace",
-    "TraceError",
-    "TraceWriter",
-    "Transition",
-    "UpdatedHistory",
-    "Usage",
-    "View",
-    "column_distances",
-    "describe_frontal",
-    "describe_panorama",
-    "direction_label",
-    "disambiguation_schema",
-    "encode_jpeg",
-    "evaluate",
-    "initial_schema",
-    "load_r2r_ce",
-    "parse_disambiguation",
-    "parse_initial",
-    "parse_step",
-    "read_trace",
-    "reask",
-    "run_episode",
-    "spatial_sentence",
-    "step_schema",
-    "transition",
-    "warmup",
-]
+    return sorted(set(globals()) | set(_MODULE_OF))

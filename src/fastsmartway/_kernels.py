@@ -205,25 +205,6 @@ def scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range):
 
 
 @njit(cache=True, nogil=True)
-def read_once(depths, bottom_half):
-    """Sum every pixel the describer reads, once: the floor of what a scan can cost.
-
-    Used only by the benchmarks as the read-only baseline.
-    """
-    total = np.float32(0.0)
-    for i in range(len(depths)):
-        depth = depths[i]
-        height, width = depth.shape
-        acc = np.zeros(width, np.float32)
-        for v in range(height // 2 if bottom_half else 0, height):
-            row = depth[v]
-            for u in range(width):
-                acc[u] += row[u]
-        total += acc.sum()
-    return total
-
-
-@njit(cache=True, nogil=True)
 def frontal_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, crop, span, n_bins):
     """Mean and minimum column distance of each frontal bin, right to left.
 

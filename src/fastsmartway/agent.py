@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from . import _checks
+from .actions import ACTION_OPTIONS, OPTIONS
 from .camera import wrap_deg
 from .decisions import (
-    OPTIONS,
     DisambiguationDecision,
     InitialDecision,
     StepDecision,
@@ -54,7 +54,7 @@ class Phase(str, enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class AgentConfig:
-    """Every setting of the agent (SPEC.md section 6), with the paper's defaults.
+    """Every setting of the agent (``docs/design.md``, "Agent"), with the paper's defaults.
 
     Attributes:
         describer: the spatial describer's settings.
@@ -97,10 +97,7 @@ class AgentConfig:
                 f"AgentConfig.describer: expected a DescriberConfig, got {type(self.describer).__name__}"
             )
         for name in ("fpbr", "disambiguation", "structured_output"):
-            if not isinstance(getattr(self, name), bool):
-                raise InvalidInputError(
-                    f"AgentConfig.{name}: expected a bool, got {getattr(self, name)!r}"
-                )
+            _checks.boolean(f"AgentConfig.{name}", getattr(self, name))
         for name, low in (
             ("max_steps", 1),
             ("max_disambiguations", 0),
@@ -108,38 +105,29 @@ class AgentConfig:
             ("max_consecutive_failures", 1),
             ("max_observed_objects", 0),
         ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise InvalidInputError(
-                    f"AgentConfig.{name}: expected an integer >= {low}, got {value!r}"
-                )
+            _checks.integer(f"AgentConfig.{name}", getattr(self, name), low)
         for name in ("max_step_m", "safety_margin_m"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise InvalidInputError(
-                    f"AgentConfig.{name}: expected a distance >= 0 metres, got {value!r}"
-                )
-        if not isinstance(self.anti_stuck_turn_deg, (int, float)) or not math.isfinite(
-            self.anti_stuck_turn_deg
-        ):
-            raise InvalidInputError(
-                f"AgentConfig.anti_stuck_turn_deg: expected a finite angle, got {self.anti_stuck_turn_deg!r}"
+            object.__setattr__(
+                self, name, _checks.non_negative(f"AgentConfig.{name}", getattr(self, name))
             )
+        object.__setattr__(
+            self,
+            "anti_stuck_turn_deg",
+            _checks.finite("AgentConfig.anti_stuck_turn_deg", self.anti_stuck_turn_deg),
+        )
         for name, count in (("frontal_yaws_deg", 3), ("panorama_yaws_deg", None)):
-            yaws = tuple(float(y) for y in getattr(self, name))
+            value = getattr(self, name)
             if (
-                not yaws
-                or (count is not None and len(yaws) != count)
-                or not all(map(math.isfinite, yaws))
+                not isinstance(value, (tuple, list))
+                or not value
+                or (count is not None and len(value) != count)
             ):
                 raise InvalidInputError(
-                    f"AgentConfig.{name}: expected {count or 'one or more'} finite yaws, got {yaws!r}"
+                    f"AgentConfig.{name}: expected {count or 'one or more'} finite yaws, got {value!r}"
                 )
+            yaws = tuple(_checks.finite(f"AgentConfig.{name}", y) for y in value)
             object.__setattr__(self, name, yaws)
-        if not self.options or any(o not in OPTIONS for o in self.options):
-            raise InvalidInputError(
-                f"AgentConfig.options: expected letters from 'ABCDE', got {self.options!r}"
-            )
+        _checks.letters("AgentConfig.options", self.options, OPTIONS)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready settings (for trace headers)."""
@@ -393,22 +381,22 @@ def _step(
         notes.append(
             f"confused, but the disambiguation budget ({config.max_disambiguations}) is spent: acting on the decision"
         )
-    option = decision.action_option
-    if option == "E":
+    option = ACTION_OPTIONS[decision.action_option]
+    if option.motion == "stop":
         state = _after_decision(
             state, config, phase=Phase.DONE, done_reason="stop", stop_called=True, **carried
         )
         return Transition(state, Stop(), notes=tuple(notes))
-    if option == "D":
+    if option.motion == "turn_around":
         turn, requested = 180.0, None
-    elif option == "A":
+    elif option.motion == "toward_image":
         turn, requested = (
             config.frontal_yaws_deg[decision.selected_image - 1],
             decision.safe_distance,
         )
     else:
-        assert decision.degree is not None  # the parser requires it for B and C
-        turn = float(decision.degree) if option == "B" else -float(decision.degree)
+        assert decision.degree is not None  # the parser requires it for turn_left/turn_right
+        turn = float(decision.degree) if option.motion == "turn_left" else -float(decision.degree)
         requested = decision.safe_distance
     if state.previous_sentences is not None and state.previous_sentences == description.sentences:
         turn += config.anti_stuck_turn_deg

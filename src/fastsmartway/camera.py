@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ._checks import finite as _finite, jpeg_or_rgb, positive_int as _positive_int
 from .errors import InvalidInputError
 
 __all__ = ["Intrinsics", "View", "wrap_deg"]
@@ -24,22 +25,6 @@ __all__ = ["Intrinsics", "View", "wrap_deg"]
 def wrap_deg(angle_deg: float) -> float:
     """``angle_deg`` moved into (-180, 180], where the package compares azimuths and yaws."""
     return angle_deg - 360.0 * math.ceil((angle_deg - 180.0) / 360.0)
-
-
-def _finite(name: str, value: Any) -> float:
-    """Return ``value`` as a float, or raise if it is not a finite real number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InvalidInputError(f"{name}: expected a finite real number, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise InvalidInputError(f"{name}: expected a finite real number, got {number!r}")
-    return number
-
-
-def _positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise InvalidInputError(f"{name}: expected a positive integer, got {value!r}")
-    return int(value)
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,27 +148,7 @@ def _depth_metres(
 
 
 def _rgb_image(rgb: Any) -> npt.NDArray[np.uint8] | bytes | None:
-    if rgb is None:
-        return None
-    if isinstance(rgb, (bytes, bytearray, memoryview)):
-        data = bytes(rgb)
-        if not data.startswith(b"\xff\xd8"):
-            raise InvalidInputError(
-                "rgb: expected JPEG bytes (starting with FF D8) or an (H, W, 3) uint8 array, "
-                f"got {len(data)} bytes starting with {data[:4]!r}"
-            )
-        return data
-    if not isinstance(rgb, np.ndarray):
-        raise InvalidInputError(
-            f"rgb: expected an (H, W, 3) uint8 array or JPEG bytes, got {type(rgb).__name__}"
-        )
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
-        raise InvalidInputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
-    if rgb.dtype != np.uint8:
-        raise InvalidInputError(f"rgb: expected dtype uint8, got {rgb.dtype}")
-    image: npt.NDArray[np.uint8] = rgb.view()
-    image.flags.writeable = False
-    return image
+    return None if rgb is None else jpeg_or_rgb("rgb", rgb)
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -121,7 +121,25 @@ def _parser() -> argparse.ArgumentParser:
         "--templates", help="a folder of your own templates (same names) to render instead"
     )
     _agent_flags(pr)
+
+    commands.add_parser(
+        "warmup",
+        help="compile every numba kernel once into numba's cache (for images, CI, worker pools)",
+    )
     return parser
+
+
+def _warmup(args: argparse.Namespace) -> int:
+    import time
+
+    from ._warmup import warmup
+
+    start = time.perf_counter()
+    warmup()
+    print(
+        f"fastsmartway: kernels compiled or loaded from cache in {time.perf_counter() - start:.1f} s"
+    )
+    return 0
 
 
 def _config(args: argparse.Namespace) -> Any:
@@ -181,9 +199,10 @@ def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from . import metrics
+    from .episode import habitat_to_world
+    from .eval import metrics
     from .navigator import Navigator
-    from .r2r import habitat_to_world
+    from .records import command_to_json
     from .sim import ProceduralEnvironment, draw_map, generate_episode, generate_scene
 
     choice, openai = _choose_mllm(args)
@@ -203,8 +222,13 @@ def _demo(args: argparse.Namespace) -> int:
         f"MLLM: {type(navigator.mllm).__name__}; FPBR {'on' if config.fpbr else 'off'}, "
         f"Disambiguation {'on' if config.disambiguation else 'off'}\n"
     )
+    from ._warmup import warmup
+
+    warmup(config.describer)  # so that the timings printed below are not the JIT compile
     positions = [env.position()]
-    navigator.reset(episode.instruction, trace_path=out / "trace.jsonl")
+    trace = out / "trace.jsonl"
+    trace.unlink(missing_ok=True)  # the demo replaces its own previous output (docs/simulator.md)
+    navigator.reset(episode.instruction, trace_path=trace)
     while not navigator.done:
         record = navigator.step()
         positions.append(env.position())
@@ -212,7 +236,7 @@ def _demo(args: argparse.Namespace) -> int:
         for sentence in record.sentences:
             print(f"  {sentence}")
         if record.decision is not None:
-            d = record.decision
+            d = record.decision.to_json_dict()
             option = d.get("Action Option", f"image {d.get('Selected Image')}")
             degree = f" {d['Degree']} deg" if d.get("Degree") is not None else ""
             print(
@@ -225,7 +249,7 @@ def _demo(args: argparse.Namespace) -> int:
         for note in record.notes:
             print(f"  note: {note}")
         if record.command is not None:
-            print(f"  command: {json.dumps(record.command)}")
+            print(f"  command: {json.dumps(command_to_json(record.command))}")
         t = record.timings
         print(
             f"  timings: perception {t.perception * 1e3:.1f} ms, describe {t.describe * 1e3:.1f} ms, "
@@ -253,7 +277,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate
+    from .eval.runner import evaluate
     from .sim import ProceduralEnvironment, procedural_episodes
 
     if args.episodes < 1 or args.runs < 1 or args.workers < 1:
@@ -333,7 +357,7 @@ def _describe(args: argparse.Namespace) -> int:
 def _prompt(args: argparse.Namespace) -> int:
     from .decisions import Subgoal, UpdatedHistory
     from .describe import describe_frontal, describe_panorama
-    from .prompts import (
+    from .render import (
         DisambiguationContext,
         InitialContext,
         Observation,
@@ -383,7 +407,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from .errors import FastSmartWayError
 
-    handlers = {"demo": _demo, "eval": _eval, "describe": _describe, "prompt": _prompt}
+    handlers = {
+        "demo": _demo,
+        "eval": _eval,
+        "describe": _describe,
+        "prompt": _prompt,
+        "warmup": _warmup,
+    }
     try:
         return handlers[args.command](args)
     except (CommandError, FastSmartWayError, OSError, ValueError) as err:

@@ -25,6 +25,7 @@ from typing import Any, Literal
 
 import httpx
 
+from .chat import ImagePart, Prompt, TextPart
 from .errors import (
     AuthenticationError,
     BadResponseError,
@@ -38,7 +39,6 @@ from .errors import (
     ServerError,
 )
 from .images import encode_jpeg
-from .prompt import ImagePart, Prompt, TextPart
 from .protocols import Completion, Usage
 
 __all__ = ["ENVIRONMENT", "OpenAIChat", "RetryPolicy"]

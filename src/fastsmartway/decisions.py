@@ -1,6 +1,6 @@
 """The MLLM's replies as strict, frozen pydantic models, their parsers and JSON Schemas.
 
-JSON keys are exactly those of SPEC.md section 5 (``"Selected Image"``, ...);
+JSON keys are exactly those of ``docs/design.md`` ("Replies") (``"Selected Image"``, ...);
 Python attributes are snake_case. What was shown to the model (the number of
 images, the offered options, whether FPBR and Disambiguation are on) is an
 argument of the parser, never global state.
@@ -23,7 +23,8 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import DecisionParseError
+from .actions import ACTION_OPTIONS, OPTIONS
+from .errors import DecisionParseError, InvalidInputError
 
 __all__ = [
     "MAX_SAFE_DISTANCE_M",
@@ -44,7 +45,6 @@ __all__ = [
 
 SubgoalStatus = Literal["Completed", "In Progress", "Not Started"]
 STATUSES: tuple[str, ...] = ("Completed", "In Progress", "Not Started")
-OPTIONS = "ABCDE"
 MAX_SAFE_DISTANCE_M = 50.0
 """Safe Distances above this (metres) are treated as absurd and rejected."""
 
@@ -59,7 +59,7 @@ class _Strict(BaseModel):
     )
 
     def to_json_dict(self) -> dict[str, Any]:
-        """The decision as JSON-ready data with the exact SPEC.md keys."""
+        """The decision as JSON-ready data with the exact keys of ``docs/design.md``."""
         return self.model_dump(by_alias=True, mode="json")
 
 
@@ -138,11 +138,6 @@ def _selected(value: int, info: ValidationInfo, default: int) -> int:
 class InitialDecision(_Checked):
     """The reply at the first step (12-view panorama)."""
 
-    @classmethod
-    def response_schema(cls, n_images: int = 12) -> dict[str, Any]:
-        """The strict ``json_schema`` entry for ``response_format`` (see :func:`initial_schema`)."""
-        return initial_schema(n_images)
-
     thought: str = Field(alias="Thought")
     selected_image: int = Field(alias="Selected Image")
     safe_distance: float = Field(alias="Safe Distance")
@@ -156,13 +151,6 @@ class StepDecision(_Checked):
     ``prediction`` is None exactly when FPBR is off, ``confuse`` is None
     exactly when Disambiguation is off (the keys are then absent from the JSON).
     """
-
-    @classmethod
-    def response_schema(
-        cls, options: str = OPTIONS, *, fpbr: bool = True, disambiguation: bool = True
-    ) -> dict[str, Any]:
-        """The strict ``json_schema`` entry for ``response_format`` (see :func:`step_schema`)."""
-        return step_schema(options, fpbr=fpbr, disambiguation=disambiguation)
 
     thought: str = Field(alias="Thought")
     prediction: str | None = Field(default=None, alias="Prediction")
@@ -193,11 +181,12 @@ class StepDecision(_Checked):
     def _consistent(self, info: ValidationInfo) -> StepDecision:
         context = info.context or {}
         problems = []
-        if self.action_option in ("B", "C") and self.degree is None:
+        needs_degree = ACTION_OPTIONS[self.action_option].needs_degree
+        if needs_degree and self.degree is None:
             problems.append(
                 f"Degree: option {self.action_option} needs a Degree in (0, 180], got null"
             )
-        if self.action_option not in ("B", "C") and self.degree is not None:
+        if not needs_degree and self.degree is not None:
             problems.append(
                 f"Degree: must be null for option {self.action_option}, got {self.degree}"
             )
@@ -227,11 +216,6 @@ class StepDecision(_Checked):
 
 class DisambiguationDecision(_Checked):
     """The reply after a Disambiguation panorama."""
-
-    @classmethod
-    def response_schema(cls, n_images: int = 12) -> dict[str, Any]:
-        """The strict ``json_schema`` entry for ``response_format`` (see :func:`disambiguation_schema`)."""
-        return disambiguation_schema(n_images)
 
     thought: str = Field(alias="Thought")
     selected_image: int = Field(alias="Selected Image")
@@ -392,16 +376,12 @@ def _validate(model: type[_Model], text: str, context: Mapping[str, Any]) -> _Mo
 
 def _check_n_images(n_images: int) -> int:
     if isinstance(n_images, bool) or not isinstance(n_images, int) or n_images < 1:
-        from .errors import InvalidInputError
-
         raise InvalidInputError(f"n_images: expected a positive integer, got {n_images!r}")
     return n_images
 
 
 def _check_options(options: str) -> str:
     if not isinstance(options, str) or not options or any(o not in OPTIONS for o in options):
-        from .errors import InvalidInputError
-
         raise InvalidInputError(f"options: expected letters from {OPTIONS!r}, got {options!r}")
     return options
 
@@ -538,3 +518,30 @@ def disambiguation_schema(n_images: int = 12) -> dict[str, Any]:
             }
         ),
     )
+
+
+def reply_keys(phase: str, *, fpbr: bool = True, disambiguation: bool = True) -> tuple[str, ...]:
+    """The top-level keys of a reply of ``phase``, in the order the prompts ask for them.
+
+    ``phase`` is ``"initial"``, ``"step"`` or ``"disambiguation"``; the step's
+    ``Prediction`` is there only with FPBR and ``Confuse`` only with
+    Disambiguation (``docs/design.md``, "Replies").
+
+    Raises:
+        InvalidInputError: an unknown phase.
+    """
+    if phase == "initial":
+        return ("Thought", "Selected Image", "Safe Distance", "Trajectory Summary",
+                "Instruction Progress")  # fmt: skip
+    if phase == "disambiguation":
+        return ("Thought", "Selected Image", "Safe Distance", "Updated History")
+    if phase == "step":
+        keys = ["Thought"]
+        if fpbr:
+            keys.append("Prediction")
+        keys += ["Selected Image", "Action Option", "Degree", "Safe Distance"]
+        if disambiguation:
+            keys.append("Confuse")
+        keys.append("Updated History")
+        return tuple(keys)
+    raise InvalidInputError(f"phase: expected 'initial', 'step' or 'disambiguation', got {phase!r}")

@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _kernels
+from ._checks import boolean, finite, integer
 from .camera import Intrinsics, View, wrap_deg
 from .errors import InvalidInputError
 
@@ -33,7 +34,7 @@ __all__ = [
     "describe_panorama",
     "direction_label",
     "spatial_sentence",
-    "warmup",
+    "warm_kernels",
 ]
 
 Status = Literal["very_close", "obstacle", "clear", "no_data"]
@@ -90,14 +91,7 @@ class DescriberConfig:
             "max_range_m", "frontal_span_deg", "frontal_crop_deg", "panorama_half_width_deg",
         )  # fmt: skip
         for name in floats:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InvalidInputError(f"DescriberConfig.{name}: expected a number, got {value!r}")
-            if not math.isfinite(value):
-                raise InvalidInputError(
-                    f"DescriberConfig.{name}: expected a finite number, got {value!r}"
-                )
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, finite(f"DescriberConfig.{name}", getattr(self, name)))
         checks = (
             (self.close_m >= 0.0, "close_m", "a distance >= 0"),
             (self.mid_m > self.close_m, "mid_m", f"a distance > close_m ({self.close_m})"),
@@ -120,16 +114,9 @@ class DescriberConfig:
                 raise InvalidInputError(
                     f"DescriberConfig.{name}: expected {expected}, got {getattr(self, name)!r}"
                 )
-        for name, low in (("frontal_bins", 1), ("decimals", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise InvalidInputError(
-                    f"DescriberConfig.{name}: expected an integer >= {low}, got {value!r}"
-                )
-        if not isinstance(self.bottom_half, bool):
-            raise InvalidInputError(
-                f"DescriberConfig.bottom_half: expected a bool, got {self.bottom_half!r}"
-            )
+        integer("DescriberConfig.frontal_bins", self.frontal_bins, 1)
+        integer("DescriberConfig.decimals", self.decimals, 0)
+        boolean("DescriberConfig.bottom_half", self.bottom_half)
         scan = (
             self.bottom_half,
             self.min_obstacle_height_m,
@@ -239,14 +226,14 @@ def direction_label(yaw_deg: float) -> str:
     if round(yaw, 1) == 180.0:
         return "turn around"
     if yaw < 180.0:
-        return f"turn {'left'} {_format_angle(yaw)} degrees"
+        return f"turn left {_format_angle(yaw)} degrees"
     return f"turn right {_format_angle(360.0 - yaw)} degrees"
 
 
 def spatial_sentence(
     label: str, distance_m: float | None, config: DescriberConfig | None = None
 ) -> tuple[Status, str]:
-    """The status and sentence for one direction (SPEC.md section 2.4).
+    """The status and sentence for one direction (``docs/design.md``, "Sentences").
 
     The distance is printed with ``config.decimals`` digits and the status is
     decided on the printed number, so a sentence never contradicts itself
@@ -376,10 +363,9 @@ def _frontal_layout(
         items = []
         for k in reversed(range(n_bins)):
             low = -span_deg + k * width
-            if n_bins == 5 and span_deg == 60.0:
-                yaw = (-60.0, -30.0, 0.0, 30.0, 60.0)[k]  # the paper's five named turns
-            else:
-                yaw = low + width / 2.0
+            # directions are named by turns spread evenly over the span: with the
+            # defaults, the paper's -60, -30, 0, +30, +60 (docs/describer.md)
+            yaw = -span_deg + k * 2.0 * span_deg / (n_bins - 1) if n_bins > 1 else 0.0
             items.append((yaw, direction_label(yaw), (low, low + width)))
         layout = tuple(items)
         _FRONTAL_CACHE[key] = layout
@@ -466,10 +452,10 @@ def describe_panorama(
     return SpatialDescription("panorama", tuple(directions))
 
 
-def warmup(config: DescriberConfig | None = None) -> None:
+def warm_kernels(config: DescriberConfig | None = None) -> None:
     """Compile the describer's kernels, or load them from numba's disk cache.
 
-    Call it once at start-up so the first real request is fast. It compiles
+    :func:`fastsmartway.warmup` calls it with the other kernels. It compiles
     the shapes used by Fast-SmartWay: one view (``column_distances``), three
     frontal views and a 12-view panorama; other view counts compile on
     first use (and are cached on disk after that).

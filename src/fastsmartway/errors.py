@@ -11,19 +11,22 @@
     │   ├── RequestRejectedError              another 4xx: the request itself is wrong (never retried)
     │   ├── RateLimitError                    429 (retried; raised inside RetriesExhaustedError)
     │   ├── ServerError                       408, 409, 5xx (retried)
-    │   ├── MLLMTimeoutError                  connect or read timeout (retried)
+    │   ├── MLLMTimeoutError                  connect, read or total-deadline timeout (retried)
+    │   │   └── DecisionTimeoutError          the navigator's deadline for one decision passed
     │   ├── MLLMConnectionError               refused, reset, or cut-off connection (retried)
     │   ├── BadResponseError                  a body that is not a usable completion
     │   ├── RetriesExhaustedError             every attempt failed: .attempts, .last_error
     │   └── ReplayMissError                   a replayed run met a prompt it never recorded
     ├── NavigationError                       the navigator was used out of order
-    ├── DatasetError                          an episode or ground-truth file is malformed
-    └── TraceError                            a trace file is malformed
+    ├── DatasetError                          an episode, ground-truth or results file is malformed
+    ├── TraceError                            a trace file is malformed
+    └── RecordingError                        a RecordingMLLM file is malformed
 
 Every exception the package raises on purpose derives from
 :class:`FastSmartWayError`, so a robot stack can catch the package's errors in
 one place. Messages say which argument was wrong, what was expected and what
-came.
+came. Every error pickles to the same type, attributes and message (so it
+crosses a process pool intact).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ __all__ = [
     "BadResponseError",
     "DatasetError",
     "DecisionParseError",
+    "DecisionTimeoutError",
     "FastSmartWayError",
     "InvalidInputError",
     "MLLMConnectionError",
@@ -42,6 +46,7 @@ __all__ = [
     "MLLMTimeoutError",
     "NavigationError",
     "RateLimitError",
+    "RecordingError",
     "ReplayMissError",
     "RequestRejectedError",
     "RetriesExhaustedError",
@@ -72,6 +77,10 @@ class TemplateError(FastSmartWayError):
     def __init__(self, template: str, message: str) -> None:
         super().__init__(f"template {template!r}: {message}")
         self.template = template
+        self.message = message
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:
+        return type(self), (self.template, self.message)
 
 
 class DecisionParseError(FastSmartWayError):
@@ -89,6 +98,9 @@ class DecisionParseError(FastSmartWayError):
         listed = "; ".join(self.problems) if self.problems else "unknown problem"
         super().__init__(f"the reply is not a valid decision: {listed}")
 
+    def __reduce__(self) -> tuple[type, tuple[str, tuple[str, ...]]]:
+        return type(self), (self.raw, self.problems)
+
 
 class MLLMError(FastSmartWayError):
     """The multimodal model could not answer (transport, server, or an unusable response)."""
@@ -100,6 +112,9 @@ class _HTTPStatusError(MLLMError):
     def __init__(self, message: str, status: int | None = None) -> None:
         super().__init__(message)
         self.status = status
+
+    def __reduce__(self) -> tuple[type, tuple[str, int | None]]:
+        return type(self), (str(self), self.status)
 
 
 class AuthenticationError(_HTTPStatusError):
@@ -120,6 +135,11 @@ class ServerError(_HTTPStatusError):
 
 class MLLMTimeoutError(MLLMError):
     """The connection or the response took longer than the configured timeout (retried)."""
+
+
+class DecisionTimeoutError(MLLMTimeoutError):
+    """The navigator's ``decision_timeout_s`` passed before the MLLM answered (the step fails,
+    no motion)."""
 
 
 class MLLMConnectionError(MLLMError):
@@ -145,6 +165,9 @@ class RetriesExhaustedError(MLLMError):
         self.attempts = attempts
         self.last_error = last_error
 
+    def __reduce__(self) -> tuple[type, tuple[int, MLLMError]]:
+        return type(self), (self.attempts, self.last_error)
+
 
 class ReplayMissError(MLLMError):
     """A :class:`~fastsmartway.ReplayMLLM` was asked a prompt that is not in its recording."""
@@ -159,4 +182,9 @@ class TraceError(FastSmartWayError):
 
 
 class DatasetError(FastSmartWayError):
-    """An episode or ground-truth file is malformed; the message names the file, episode and key."""
+    """An episode, ground-truth or results file is malformed (or does not match the run); the
+    message names the file, episode and key."""
+
+
+class RecordingError(FastSmartWayError):
+    """A :class:`~fastsmartway.RecordingMLLM` file is malformed (file and line in the message)."""

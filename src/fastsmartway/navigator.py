@@ -8,15 +8,21 @@ raises escapes ``step()`` unrecorded.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import threading
 import time
+import uuid
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from . import agent
-from .agent import AgentConfig, Failure, Phase, State, Transition
+from . import _checks, agent
+from ._version import __version__
+from .agent import AgentConfig, Decision, Failure, Phase, State, Transition
 from .camera import View, wrap_deg
+from .chat import Prompt
 from .decisions import (
     disambiguation_schema,
     initial_schema,
@@ -26,39 +32,119 @@ from .decisions import (
     step_schema,
 )
 from .describe import SpatialDescription, describe_frontal, describe_panorama
-from .errors import DecisionParseError, InvalidInputError, NavigationError
-from .prompt import Prompt
-from .prompts import (
+from .errors import (
+    DecisionParseError,
+    DecisionTimeoutError,
+    FastSmartWayError,
+    InvalidInputError,
+    NavigationError,
+)
+from .protocols import (
+    MLLM,
+    Completion,
+    MotionResult,
+    Move,
+    NoTagger,
+    Pose,
+    PoseReporter,
+    Robot,
+    Sensor,
+    Stop,
+    Tagger,
+    Usage,
+)
+from .records import EpisodeResult, StageTimings, StepRecord, TraceWriter, sum_usage
+from .render import (
     DisambiguationContext,
     InitialContext,
     Observation,
     PromptLibrary,
     StepContext,
 )
-from .protocols import (
-    MLLM,
-    Command,
-    MotionResult,
-    Move,
-    NoTagger,
-    PoseReporter,
-    Robot,
-    Sensor,
-    Stop,
-    Tagger,
-)
-from .records import ClampRecord, EpisodeResult, StageTimings, StepRecord, UsageRecord
-from .traces import TraceWriter
 
 __all__ = ["Navigator"]
 
 
-def _command_dict(command: Command | None) -> dict[str, Any] | None:
-    if command is None:
-        return None
-    if isinstance(command, Stop):
-        return {"type": "stop"}
-    return {"type": "move", "turn_deg": command.turn_deg, "forward_m": command.forward_m}
+Parse = Callable[[str], Decision]
+
+
+@dataclass(frozen=True, slots=True)
+class _PhaseSpec:
+    """What differs between the phases, in one place: which yaws are observed, how they are
+    described, which prompt is rendered, and which schema and parser judge the reply."""
+
+    panorama: bool
+    render: Callable[[PromptLibrary, str, Observation, State, AgentConfig], Prompt]
+    schema: Callable[[AgentConfig, int], dict[str, Any]]
+    parser: Callable[[AgentConfig, int], Parse]
+
+    def yaws(self, config: AgentConfig) -> tuple[float, ...]:
+        return config.panorama_yaws_deg if self.panorama else config.frontal_yaws_deg
+
+
+def _render_initial(
+    library: PromptLibrary, instruction: str, observation: Observation, state: State, c: AgentConfig
+) -> Prompt:
+    context = InitialContext(instruction, observation, fpbr=c.fpbr, disambiguation=c.disambiguation)
+    return library.render_initial(context)
+
+
+def _render_disambiguation(
+    library: PromptLibrary, instruction: str, observation: Observation, state: State, c: AgentConfig
+) -> Prompt:
+    context = DisambiguationContext(
+        instruction,
+        observation,
+        history=state.history,
+        fpbr=c.fpbr,
+        disambiguation=c.disambiguation,
+    )
+    return library.render_disambiguation(context)
+
+
+def _render_step(
+    library: PromptLibrary, instruction: str, observation: Observation, state: State, c: AgentConfig
+) -> Prompt:
+    context = StepContext(
+        instruction=instruction,
+        observation=observation,
+        history=state.history,
+        observed_objects=state.observed_objects,
+        previous_selected_image=state.previous_selected_image,
+        previous_thought=state.previous_thought,
+        previous_prediction=state.previous_prediction if c.fpbr else None,
+        options=c.options,
+        step_index=state.decisions + 1,
+        fpbr=c.fpbr,
+        disambiguation=c.disambiguation,
+    )
+    return library.render_step(context)
+
+
+_PHASES: dict[Phase, _PhaseSpec] = {
+    Phase.INITIAL: _PhaseSpec(
+        panorama=True,
+        render=_render_initial,
+        schema=lambda c, n: initial_schema(n),
+        parser=lambda c, n: lambda text: parse_initial(text, n_images=n),
+    ),
+    Phase.DISAMBIGUATE: _PhaseSpec(
+        panorama=True,
+        render=_render_disambiguation,
+        schema=lambda c, n: disambiguation_schema(n),
+        parser=lambda c, n: lambda text: parse_disambiguation(text, n_images=n),
+    ),
+    Phase.STEP: _PhaseSpec(
+        panorama=False,
+        render=_render_step,
+        schema=lambda c, n: step_schema(c.options, fpbr=c.fpbr, disambiguation=c.disambiguation),
+        parser=lambda c, n: (
+            lambda text: parse_step(
+                text, options=c.options, fpbr=c.fpbr, disambiguation=c.disambiguation
+            )
+        ),
+    ),
+}
 
 
 def _error_text(err: BaseException) -> str:
@@ -73,8 +159,40 @@ class _EpisodeEndedError(Exception):
     """Internal: a sensor or robot failure that ends the episode."""
 
 
+def _complete_within(
+    mllm: MLLM, prompt: Prompt, schema: dict[str, Any] | None, deadline_s: float | None
+) -> Any:
+    """``mllm.complete(...)``, given up on after ``deadline_s`` seconds (None: no deadline).
+
+    A call past its deadline keeps running in its daemon thread (Python cannot
+    stop it); its answer, if it ever comes, is dropped.
+    """
+    if deadline_s is None:
+        return mllm.complete(prompt, response_schema=schema)
+    box: dict[str, Any] = {}
+
+    def call() -> None:
+        try:
+            box["value"] = mllm.complete(prompt, response_schema=schema)
+        except BaseException as err:  # handed to the caller's thread below
+            box["error"] = err
+
+    worker = threading.Thread(target=call, name="fastsmartway-decision", daemon=True)
+    worker.start()
+    worker.join(deadline_s)
+    if worker.is_alive():
+        raise DecisionTimeoutError(f"the MLLM gave no answer within {deadline_s:g} s")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
 class Navigator:
     """Fast-SmartWay's agent loop around injected components.
+
+    Not thread-safe: one navigator runs one episode at a time, stepped from
+    one thread (a concurrent ``step()`` raises :class:`~fastsmartway.NavigationError`);
+    run episodes in parallel with one navigator each (``docs/navigator.md``).
 
     Args:
         mllm: the multimodal model (:class:`~fastsmartway.MLLM`).
@@ -85,8 +203,11 @@ class Navigator:
         clock: seconds, monotonic; ``time.perf_counter`` by default (tests
             inject a fake clock).
         library: the prompt templates; the package's by default.
-        trace_dir: when given, each episode streams a JSONL trace there
-            (``episode-<n>.jsonl``), or use ``reset(..., trace_path=...)``.
+        trace_dir: when given, each episode streams a JSONL trace into this
+            folder (created if missing) under a name no other navigator uses
+            (``episode-<n>-<pid>-<random>.jsonl``), or use ``reset(..., trace_path=...)``.
+        decision_timeout_s: when given, a decision whose MLLM calls (re-asks
+            included) take longer fails, with no motion.
     """
 
     def __init__(
@@ -99,6 +220,7 @@ class Navigator:
         clock: Callable[[], float] = time.perf_counter,
         library: PromptLibrary | None = None,
         trace_dir: str | os.PathLike[str] | None = None,
+        decision_timeout_s: float | None = None,
     ) -> None:
         for name, value, method in (
             ("mllm", mllm, "complete"),
@@ -123,11 +245,17 @@ class Navigator:
         self.clock = clock
         self.library = PromptLibrary() if library is None else library
         self.trace_dir = None if trace_dir is None else os.fspath(trace_dir)
+        if decision_timeout_s is not None:
+            decision_timeout_s = _checks.non_negative(
+                "decision_timeout_s", decision_timeout_s, "seconds"
+            )
+        self.decision_timeout_s = decision_timeout_s
         self._instruction: str | None = None
         self._state: State = agent.initial_state()
         self._records: list[StepRecord] = []
         self._trace: TraceWriter | None = None
         self._episodes = 0
+        self._busy = threading.Lock()
 
     # -- episode control -----------------------------------------------------------
 
@@ -144,11 +272,17 @@ class Navigator:
     def records(self) -> list[StepRecord]:
         return list(self._records)
 
+    @property
+    def trace_path(self) -> str | None:
+        """The current episode's trace file, if one is being written."""
+        return None if self._trace is None else str(self._trace.path)
+
     def reset(self, instruction: str, *, trace_path: str | os.PathLike[str] | None = None) -> None:
         """Start a new episode for ``instruction``; the next ``step()`` is the initial panorama.
 
         Raises:
             InvalidInputError: the instruction is empty or not text.
+            TraceError: the trace file exists already or cannot be created.
         """
         if not isinstance(instruction, str) or not instruction.strip():
             raise InvalidInputError(f"instruction: expected a non-empty str, got {instruction!r}")
@@ -158,10 +292,9 @@ class Navigator:
         self._records = []
         self._episodes += 1
         if trace_path is None and self.trace_dir is not None:
-            trace_path = os.path.join(self.trace_dir, f"episode-{self._episodes}.jsonl")
+            unique = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            trace_path = os.path.join(self.trace_dir, f"episode-{self._episodes}-{unique}.jsonl")
         if trace_path is not None:
-            from . import __version__
-
             self._trace = TraceWriter(
                 trace_path,
                 {
@@ -176,10 +309,22 @@ class Navigator:
     def run(
         self, instruction: str, *, trace_path: str | os.PathLike[str] | None = None
     ) -> EpisodeResult:
-        """Reset, then step until the episode ends; returns the episode's result."""
+        """Reset, then step until the episode ends; returns the episode's result.
+
+        On any exception or interrupt (``KeyboardInterrupt`` included) the robot
+        is sent a Stop on the way out (best effort) and the trace is closed
+        (still readable); the exception then propagates.
+        """
         self.reset(instruction, trace_path=trace_path)
-        while not self.done:
-            self.step()
+        try:
+            while not self.done:
+                self.step()
+        except BaseException:
+            # best effort: the exception on its way out is what the caller must see
+            with contextlib.suppress(BaseException):
+                self.robot.execute(Stop())
+            self._close_trace()
+            raise
         return self.result()
 
     def result(self) -> EpisodeResult:
@@ -211,9 +356,26 @@ class Navigator:
         """One decision: observe -> describe -> tag -> render -> ask -> parse (re-ask) ->
         transition -> act. Returns the step's record.
 
+        Every failure of a component (an exception of the sensor, tagger, MLLM,
+        parser or robot, a reply of the wrong type) is recorded in the step's
+        record; none escapes. Interrupts (``KeyboardInterrupt``) propagate after
+        the step's record is written.
+
         Raises:
-            NavigationError: before ``reset()`` or after the episode ended.
+            NavigationError: before ``reset()``, after the episode ended, or
+                while another thread is inside ``step()``.
         """
+        if not self._busy.acquire(blocking=False):
+            raise NavigationError(
+                "step() called while another step() of this Navigator is running; "
+                "a Navigator is not thread-safe (use one per thread)"
+            )
+        try:
+            return self._step()
+        finally:
+            self._busy.release()
+
+    def _step(self) -> StepRecord:
         if self._instruction is None:
             raise NavigationError("step() before reset(): call reset(instruction) first")
         if self._state.done:
@@ -221,8 +383,8 @@ class Navigator:
                 f"the episode is done ({self._state.done_reason}); call reset() to start another"
             )
         state = self._state
-        panorama = state.phase in (Phase.INITIAL, Phase.DISAMBIGUATE)
-        yaws = self.config.panorama_yaws_deg if panorama else self.config.frontal_yaws_deg
+        spec = _PHASES[state.phase]
+        yaws = spec.yaws(self.config)
         timings = dict.fromkeys(
             ("perception", "describe", "tagging", "prompt", "inference", "parse", "actuation"), 0.0
         )
@@ -233,35 +395,54 @@ class Navigator:
         }
         notes: list[str] = []
         start = self.clock()
+        interrupt: BaseException | None = None
         try:
-            views, description = self._perceive(yaws, panorama, timings)
+            views, description = self._perceive(yaws, spec.panorama, timings)
             fields["sentences"] = list(description.sentences)
             tags = self._tag(views, timings, notes)
             fields["tags"] = tags
             state = agent.observe_objects(state, tags, self.config.max_observed_objects)
             t = self.clock()
-            prompt, schema, parse = self._prompt(state, views, description, tags)
-            timings["prompt"] = self.clock() - t
+            try:
+                observation = Observation.from_views(views, description, tags)
+                assert self._instruction is not None
+                prompt = spec.render(
+                    self.library, self._instruction, observation, state, self.config
+                )
+            except FastSmartWayError as err:
+                raise _EpisodeEndedError(f"prompt error: {_error_text(err)}") from err
+            finally:
+                timings["prompt"] = self.clock() - t
             fields["prompt_chars"] = prompt.char_count
             fields["prompt_images"] = prompt.image_count
-            outcome = self._ask(prompt, schema, parse, timings, fields)
+            schema = spec.schema(self.config, len(views)) if self.config.structured_output else None
+            outcome = self._ask(
+                prompt, schema, spec.parser(self.config, len(views)), timings, fields
+            )
             if isinstance(outcome, Failure):
                 fields["failure"] = f"{outcome.kind}: {outcome.message}"
             else:
-                fields["decision"] = outcome.to_json_dict()
+                fields["decision"] = outcome
             step = agent.transition(state, description, outcome, self.config)
             notes.extend(step.notes)
-            fields["clamps"] = [
-                ClampRecord(reason=c.reason, requested_m=c.requested_m, allowed_m=c.allowed_m)
-                for c in step.clamps
-            ]
-            fields["command"] = _command_dict(step.command)
-            self._act(step, timings, fields, notes)
+            fields["clamps"] = list(step.clamps)
+            fields["command"] = step.command
             self._state = step.state
+            self._act(step, timings, fields, notes)
         except _EpisodeEndedError as end:
             reason = str(end)
             notes.append(reason)
-            self._state = _ended(state, reason)
+            self._state = _ended(self._state, reason)
+            self._send_stop(notes)
+        except (KeyboardInterrupt, SystemExit) as err:
+            interrupt = err
+            reason = f"interrupted ({type(err).__name__})"
+            notes.append(reason)
+            self._state = _ended(self._state, reason)
+        except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
+            reason = f"internal error: {_error_text(err)}"
+            notes.append(reason)
+            self._state = _ended(self._state, reason)
             self._send_stop(notes)
         fields["notes"] = notes
         fields["timings"] = StageTimings(total=self.clock() - start, **timings)
@@ -273,6 +454,8 @@ class Navigator:
             if self._state.done:
                 self._trace.result(self.result())
                 self._close_trace()
+        if interrupt is not None:
+            raise interrupt
         return record
 
     def _perceive(
@@ -332,127 +515,53 @@ class Navigator:
         finally:
             timings["tagging"] = self.clock() - t
 
-    def _prompt(
-        self,
-        state: State,
-        views: list[View],
-        description: SpatialDescription,
-        tags: list[list[str]],
-    ) -> tuple[Prompt, dict[str, Any] | None, Callable[[str], Any]]:
-        config = self.config
-        observation = Observation.from_views(views, description, tags)
-        instruction = self._instruction
-        assert instruction is not None
-        schema: dict[str, Any] | None
-        if state.phase is Phase.INITIAL:
-            prompt = self.library.render_initial(
-                InitialContext(
-                    instruction, observation, fpbr=config.fpbr, disambiguation=config.disambiguation
-                )
-            )
-            schema = initial_schema(len(views))
-            n = len(views)
-
-            def parse(text: str) -> Any:
-                return parse_initial(text, n_images=n)
-
-        elif state.phase is Phase.DISAMBIGUATE:
-            prompt = self.library.render_disambiguation(
-                DisambiguationContext(
-                    instruction,
-                    observation,
-                    history=state.history,
-                    fpbr=config.fpbr,
-                    disambiguation=config.disambiguation,
-                )
-            )
-            schema = disambiguation_schema(len(views))
-            n = len(views)
-
-            def parse(text: str) -> Any:
-                return parse_disambiguation(text, n_images=n)
-
-        else:
-            prompt = self.library.render_step(
-                StepContext(
-                    instruction=instruction,
-                    observation=observation,
-                    history=state.history,
-                    observed_objects=state.observed_objects,
-                    previous_selected_image=state.previous_selected_image,
-                    previous_thought=state.previous_thought,
-                    previous_prediction=state.previous_prediction if config.fpbr else None,
-                    options=config.options,
-                    step_index=state.decisions + 1,
-                    fpbr=config.fpbr,
-                    disambiguation=config.disambiguation,
-                )
-            )
-            schema = step_schema(
-                config.options, fpbr=config.fpbr, disambiguation=config.disambiguation
-            )
-
-            def parse(text: str) -> Any:
-                return parse_step(
-                    text,
-                    options=config.options,
-                    fpbr=config.fpbr,
-                    disambiguation=config.disambiguation,
-                )
-
-        return prompt, (schema if config.structured_output else None), parse
-
     def _ask(
         self,
         prompt: Prompt,
         schema: dict[str, Any] | None,
-        parse: Callable[[str], Any],
+        parse: Parse,
         timings: dict[str, float],
         fields: dict[str, Any],
-    ) -> Any:
+    ) -> Decision | Failure:
         replies: list[str] = []
         problems: list[list[str]] = []
-        usage = UsageRecord()
+        usages: list[Usage | None] = []
         fields["replies"] = replies
         fields["problems"] = problems
         current = prompt
-        outcome: Any = None
+        outcome: Decision | Failure = Failure("mllm", "no attempt was made")
+        deadline = (
+            None if self.decision_timeout_s is None else self.clock() + self.decision_timeout_s
+        )
         for _attempt in range(self.config.max_parse_retries + 1):
+            remaining = None if deadline is None else max(0.0, deadline - self.clock())
             t = self.clock()
             try:
-                completion = self.mllm.complete(current, response_schema=schema)
+                completion = _complete_within(self.mllm, current, schema, remaining)
             except Exception as err:  # recorded as a failed step, never swallowed
                 outcome = Failure("mllm", _error_text(err))
                 break
             finally:
                 timings["inference"] += self.clock() - t
-            text = getattr(completion, "text", None)
-            if not isinstance(text, str):
+            if not isinstance(completion, Completion):
                 outcome = Failure(
                     "mllm", f"the MLLM returned {type(completion).__name__}, not a Completion"
                 )
                 break
-            replies.append(text)
-            fields["model"] = getattr(completion, "model", None) or fields.get("model")
-            reported = getattr(completion, "usage", None)
-            if reported is not None:
-                usage = UsageRecord(
-                    prompt_tokens=usage.prompt_tokens + reported.prompt_tokens,
-                    completion_tokens=usage.completion_tokens + reported.completion_tokens,
-                    total_tokens=usage.total_tokens + reported.total_tokens,
-                    reported=True,
-                )
+            replies.append(completion.text)
+            fields["model"] = completion.model or fields.get("model")
+            usages.append(completion.usage)
             t = self.clock()
             try:
-                outcome = parse(text)
+                outcome = parse(completion.text)
                 break
             except DecisionParseError as err:
                 problems.append(list(err.problems))
                 outcome = Failure("parse", "; ".join(err.problems))
-                current = self.library.render_reask(current, text, err)
+                current = self.library.render_reask(current, completion.text, err)
             finally:
                 timings["parse"] += self.clock() - t
-        fields["usage"] = usage
+        fields["usage"] = sum_usage(usages)
         if isinstance(outcome, Failure) and outcome.kind == "parse":
             outcome = Failure(
                 "parse",
@@ -477,13 +586,11 @@ class Navigator:
             raise _EpisodeEndedError(
                 f"robot error: execute() returned {type(result).__name__}, not a MotionResult"
             )
-        fields["motion"] = {
-            "turned_deg": result.turned_deg,
-            "moved_m": result.moved_m,
-            "collided": result.collided,
-        }
+        fields["motion"] = result
         if result.collided:
             notes.append("the robot reported a collision")
+        if getattr(result, "guard_stopped", False):
+            notes.append("the motion guard stopped the robot early")
         if (
             isinstance(command, Move)
             and result.moved_m + 1e-6 < command.forward_m
@@ -495,7 +602,9 @@ class Navigator:
         if isinstance(self.robot, PoseReporter):
             try:
                 pose = self.robot.pose()
-                fields["pose"] = {"x": pose.x, "y": pose.y, "yaw_deg": pose.yaw_deg}
+                if not isinstance(pose, Pose):
+                    raise InvalidInputError(f"pose(): expected a Pose, got {type(pose).__name__}")
+                fields["pose"] = pose
             except Exception as err:  # the pose is optional; its failure is noted
                 notes.append(f"pose unavailable: {_error_text(err)}")
 

@@ -8,7 +8,6 @@ contract checks an adapter can run against itself.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -16,9 +15,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from ._checks import boolean, finite, integer, non_negative
 from .camera import View
+from .chat import Prompt
 from .errors import InvalidInputError
-from .prompt import Prompt
 
 __all__ = [
     "MLLM",
@@ -47,6 +47,10 @@ class Usage:
     completion_tokens: int = 0
     total_tokens: int = 0
 
+    def __post_init__(self) -> None:
+        for name in ("prompt_tokens", "completion_tokens", "total_tokens"):
+            object.__setattr__(self, name, integer(f"Usage.{name}", getattr(self, name)))
+
     def __add__(self, other: Usage) -> Usage:
         return Usage(
             self.prompt_tokens + other.prompt_tokens,
@@ -64,6 +68,21 @@ class Completion:
     model: str = ""
     usage: Usage | None = None
     finish_reason: str | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("text", "model"):
+            if not isinstance(getattr(self, name), str):
+                raise InvalidInputError(
+                    f"Completion.{name}: expected a str, got {type(getattr(self, name)).__name__}"
+                )
+        if self.usage is not None and not isinstance(self.usage, Usage):
+            raise InvalidInputError(
+                f"Completion.usage: expected a Usage or None, got {type(self.usage).__name__}"
+            )
+        if self.finish_reason is not None and not isinstance(self.finish_reason, str):
+            raise InvalidInputError(
+                f"Completion.finish_reason: expected a str or None, got {self.finish_reason!r}"
+            )
 
 
 @runtime_checkable
@@ -108,14 +127,8 @@ class Move:
     forward_m: float
 
     def __post_init__(self) -> None:
-        if (
-            not (math.isfinite(self.turn_deg) and math.isfinite(self.forward_m))
-            or self.forward_m < 0
-        ):
-            raise InvalidInputError(
-                f"Move: expected a finite turn and a forward distance >= 0, got {self.turn_deg!r}, "
-                f"{self.forward_m!r}"
-            )
+        object.__setattr__(self, "turn_deg", finite("Move.turn_deg", self.turn_deg))
+        object.__setattr__(self, "forward_m", non_negative("Move.forward_m", self.forward_m))
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,6 +147,11 @@ class MotionResult:
     moved_m: float
     collided: bool = False
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "turned_deg", finite("MotionResult.turned_deg", self.turned_deg))
+        object.__setattr__(self, "moved_m", non_negative("MotionResult.moved_m", self.moved_m))
+        boolean("MotionResult.collided", self.collided)
+
 
 @dataclass(frozen=True, slots=True)
 class Pose:
@@ -142,6 +160,10 @@ class Pose:
     x: float
     y: float
     yaw_deg: float
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "yaw_deg"):
+            object.__setattr__(self, name, finite(f"Pose.{name}", getattr(self, name)))
 
 
 @runtime_checkable

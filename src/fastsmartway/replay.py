@@ -16,8 +16,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .errors import ReplayMissError, TraceError
-from .prompt import Prompt
+from .chat import Prompt
+from .errors import RecordingError, ReplayMissError
 from .protocols import MLLM, Completion, Usage
 
 __all__ = ["RecordingMLLM", "ReplayMLLM", "prompt_key"]
@@ -72,7 +72,7 @@ class ReplayMLLM:
     The same prompt asked several times gets its recorded answers in order.
 
     Raises:
-        TraceError: the recording is malformed (at construction).
+        RecordingError: the recording is malformed (at construction).
         ReplayMissError: on a prompt the recording does not hold (or holds no
             more answers for).
     """
@@ -86,8 +86,10 @@ class ReplayMLLM:
                 obj = json.loads(line)
                 usage = None if obj["usage"] is None else Usage(**obj["usage"])
                 self._answers[obj["key"]].append(Completion(obj["text"], obj["model"], usage))
-            except (json.JSONDecodeError, KeyError, TypeError) as err:
-                raise TraceError(f"{self.path}:{number}: not a recorded MLLM call: {err}") from err
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError, RecursionError) as err:
+                raise RecordingError(
+                    f"{self.path}:{number}: not a recorded MLLM call: {err}"
+                ) from err
 
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None

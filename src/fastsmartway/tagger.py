@@ -12,8 +12,8 @@ import numpy.typing as npt
 
 from .decisions import extract_json_object
 from .errors import DecisionParseError, InvalidInputError
-from .prompts import PromptLibrary, TaggingContext
 from .protocols import MLLM
+from .render import PromptLibrary, TaggingContext
 
 __all__ = ["MLLMTagger", "parse_tags", "tagging_schema"]
 

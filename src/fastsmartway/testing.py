@@ -18,8 +18,8 @@ import numpy as np
 import numpy.typing as npt
 
 from .camera import Intrinsics, View, wrap_deg
+from .chat import Message, Prompt, TextPart
 from .errors import MLLMError
-from .prompt import Message, Prompt, TextPart
 from .protocols import Command, Completion, MotionResult, Move, Pose, Stop, Usage
 
 __all__ = [

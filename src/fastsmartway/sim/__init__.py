@@ -34,4 +34,19 @@ __all__ = [
     "generate_scene",
     "procedural_episodes",
     "shortest_path",
+    "warm_simulator",
 ]
+
+
+def warm_simulator() -> None:
+    """Compile (or load from numba's cache) the simulator's kernels: a tiny scene, one view, a
+    geodesic and a short move. :func:`fastsmartway.warmup` calls it."""
+    from ..protocols import Move
+
+    scene = generate_scene(0)
+    world = Simulator(scene)
+    episode = generate_episode(scene, 0)
+    world.reset(episode)
+    world.observe([0.0])
+    world.execute(Move(0.0, 0.1))
+    world.geodesic_distance(episode.start_position, episode.goal_position)

@@ -19,40 +19,34 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..agent import AgentConfig
 from ..camera import wrap_deg
-from ..prompt import Prompt
+from ..chat import Prompt
+from ..episode import habitat_to_world
+from ..errors import InvalidInputError
 from ..protocols import Completion, Usage
-from ..r2r import habitat_to_world
 from .episodes import clear_line, planned_points
 from .scene import FURNITURE
 from .simulator import Simulator, label_name
 
 __all__ = ["GroundTruthTagger", "OracleMLLM", "RandomMLLM", "phase_of"]
 
-PANORAMA_YAWS_DEG = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0, 210.0, 240.0, 270.0, 300.0, 330.0)
 _PROGRESS = [{"Subgoal": "Follow the instruction to the goal", "Status": "In Progress"}]
 
 
-def phase_of(
-    prompt: Prompt, response_schema: Mapping[str, Any] | None
-) -> tuple[str, bool, bool, int]:
-    """(phase, fpbr, disambiguation, images) of a navigation prompt: from the schema when given,
-    otherwise from the prompt itself."""
-    images = prompt.image_count
-    if response_schema is not None:
-        name = response_schema.get("name", "")
-        properties = response_schema.get("schema", {}).get("properties", {})
-        phase = {"initial_decision": "initial", "step_decision": "step", "disambiguation_decision": "disambiguation",
-                 "object_tags": "tagging"}.get(name, "")  # fmt: skip
-        if phase:
-            return phase, "Prediction" in properties, "Confuse" in properties, images
-    text = "".join(m.text for m in prompt.messages)
-    if '"Image 1": [' in text:
-        return "tagging", False, False, images
-    if images == 3:
-        return "step", '"Prediction"' in text, '"Confuse"' in text, images
-    phase = "disambiguation" if "You were uncertain" in text else "initial"
-    return phase, False, False, images
+def phase_of(prompt: Prompt) -> tuple[str, bool, bool, int]:
+    """(phase, fpbr, disambiguation, images) of a rendered prompt, from its metadata.
+
+    Raises:
+        InvalidInputError: the prompt was not rendered by a :class:`~fastsmartway.PromptLibrary`
+            (it carries no phase).
+    """
+    if prompt.phase is None:
+        raise InvalidInputError(
+            "prompt: expected a prompt rendered by PromptLibrary (with a phase), got one without"
+        )
+    keys = prompt.reply_keys
+    return prompt.phase, "Prediction" in keys, "Confuse" in keys, prompt.image_count
 
 
 def _reply(
@@ -109,7 +103,7 @@ class RandomMLLM:
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
     ) -> Completion:
-        phase, fpbr, disambiguation, images = phase_of(prompt, response_schema)
+        phase, fpbr, disambiguation, images = phase_of(prompt)
         rng = self.rng
         if phase == "tagging":
             return Completion(
@@ -139,14 +133,15 @@ class OracleMLLM:
         *,
         stop_within_m: float = 1.0,
         lookahead_m: float = 1.5,
-        panorama_yaws_deg: Sequence[float] = PANORAMA_YAWS_DEG,
-        frontal_yaws_deg: Sequence[float] = (30.0, 0.0, -30.0),
+        panorama_yaws_deg: Sequence[float] | None = None,
+        frontal_yaws_deg: Sequence[float] | None = None,
     ) -> None:
+        defaults = AgentConfig()
         self.sim = simulator
         self.stop_within_m = stop_within_m
         self.lookahead_m = lookahead_m
-        self.panorama_yaws_deg = tuple(panorama_yaws_deg)
-        self.frontal_yaws_deg = tuple(frontal_yaws_deg)
+        self.panorama_yaws_deg = tuple(panorama_yaws_deg or defaults.panorama_yaws_deg)
+        self.frontal_yaws_deg = tuple(frontal_yaws_deg or defaults.frontal_yaws_deg)
 
     def _aim(self) -> tuple[float, float, float]:
         """(turn to the target in degrees, distance to it, geodesic to the goal).
@@ -175,7 +170,7 @@ class OracleMLLM:
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
     ) -> Completion:
-        phase, fpbr, disambiguation, images = phase_of(prompt, response_schema)
+        phase, fpbr, disambiguation, images = phase_of(prompt)
         if phase == "tagging":
             return Completion(
                 json.dumps({f"Image {i}": [] for i in range(1, images + 1)}), "oracle"

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from ..episode import Episode
 from ..errors import InvalidInputError
 from ..protocols import Robot, Sensor
-from ..r2r import Episode
 from .episodes import generate_episode
 from .scene import generate_scene
 from .simulator import Simulator

@@ -9,8 +9,8 @@ import random
 
 import numpy as np
 
+from ..episode import Episode, world_to_habitat, yaw_to_habitat_rotation
 from ..errors import InvalidInputError
-from ..r2r import Episode, world_to_habitat, yaw_to_habitat_rotation
 from .grid import OccupancyGrid
 from .scene import Scene
 
@@ -195,7 +195,7 @@ def generate_episode(
     """A reachable episode in ``scene``: start and goal in free space, geodesic distance in
     [min, max], the shortest path as reference path, ground-truth locations every 0.25 m.
 
-    Positions are habitat coordinates (``fastsmartway.r2r``); ``episode_id`` is ``"{scene seed}-{seed}"``.
+    Positions are habitat coordinates (``fastsmartway.episode` (frames) and `fastsmartway.eval.r2r` (loading)`); ``episode_id`` is ``"{scene seed}-{seed}"``.
 
     Raises:
         InvalidInputError: no start and goal at such a distance exist after 500 draws.

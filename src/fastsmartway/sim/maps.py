@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 
-from ..r2r import Episode, habitat_to_world
+from ..episode import Episode, habitat_to_world
 from .scene import LABELS, ROOM_TYPES, Scene
 from .simulator import N_LABELS, PALETTE
 

@@ -3,7 +3,7 @@
 :class:`Simulator` implements the navigator's ``Sensor`` and ``Robot`` (and ``pose()``) and the
 evaluation's ``Environment``. Sensors follow VLN-CE: depth 256x256 and RGB 224x224 at 90 degrees
 HFOV, the camera level at 1.25 m. Positions exchanged with episodes and metrics are habitat
-coordinates (see ``fastsmartway.r2r``); the simulator itself works in its world frame
+coordinates (see ``fastsmartway.episode` (frames) and `fastsmartway.eval.r2r` (loading)`); the simulator itself works in its world frame
 (x, y on the floor, z up, yaw counter-clockwise).
 """
 
@@ -16,9 +16,9 @@ import numpy as np
 import numpy.typing as npt
 
 from ..camera import Intrinsics, View, wrap_deg
+from ..episode import Episode, habitat_to_world, habitat_yaw_deg, world_to_habitat
 from ..errors import InvalidInputError
 from ..protocols import Command, MotionResult, Pose, Stop
-from ..r2r import Episode, habitat_to_world, habitat_yaw_deg, world_to_habitat
 from . import _kernels
 from .grid import OccupancyGrid
 from .scene import LABELS, ROOM_TYPES, Scene
@@ -103,7 +103,7 @@ class Simulator:
         self.episode: Episode | None = None
         self.trajectory: list[tuple[float, float]] = []
         self.collisions = 0
-        self._labels_by_image: dict[int, npt.NDArray[np.int16]] = {}
+        self._labelled: list[tuple[object, npt.NDArray[np.int16]]] = []
 
     # -- Environment ------------------------------------------------------------------
 
@@ -181,7 +181,7 @@ class Simulator:
     def observe(self, yaws_deg: Sequence[float]) -> list[View]:
         """RGB-D views at ``yaws_deg`` relative to the robot's heading (CCW positive)."""
         views = []
-        labels_by_image = {}
+        labelled: list[tuple[object, npt.NDArray[np.int16]]] = []
         for yaw in yaws_deg:
             world_yaw = self.yaw_deg + float(yaw)
             depth, _, _ = self.render(world_yaw, self.depth_intrinsics.width)
@@ -189,14 +189,18 @@ class Simulator:
             image = self.rgb(labels, shade, rgb_depth)
             view = View(depth=depth, intrinsics=self.depth_intrinsics, yaw_deg=float(yaw),
                         height_m=self.camera_height_m, rgb=image)  # fmt: skip
-            labels_by_image[id(view.rgb)] = labels
+            labelled.append((view.rgb, labels))
             views.append(view)
-        self._labels_by_image = labels_by_image
+        # kept with the images themselves, so a lookup matches by identity, never by a reused id()
+        self._labelled = labelled
         return views
 
     def labels_for(self, image: object) -> npt.NDArray[np.int16] | None:
         """The label image of an RGB image from the latest ``observe`` (None if it is not one)."""
-        return self._labels_by_image.get(id(image))
+        for rgb, labels in self._labelled:
+            if rgb is image:
+                return labels
+        return None
 
     # -- Robot --------------------------------------------------------------------------
 

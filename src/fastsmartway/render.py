@@ -14,20 +14,23 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import jinja2
+import jinja2.exceptions
+import jinja2.sandbox
 import numpy as np
 import numpy.typing as npt
 
+from .actions import ACTION_OPTIONS, OPTIONS
 from .camera import View
-from .decisions import OPTIONS, Subgoal, UpdatedHistory
+from .chat import ImagePart, Message, Part, Prompt, TextPart
+from .decisions import Subgoal, UpdatedHistory, reply_keys
 from .describe import SpatialDescription, direction_label
 from .errors import DecisionParseError, InvalidInputError, TemplateError
-from .prompt import ImagePart, Message, Part, Prompt, TextPart
 
 __all__ = [
-    "ACTION_OPTIONS",
     "DisambiguationContext",
     "InitialContext",
     "Observation",
@@ -38,18 +41,6 @@ __all__ = [
 ]
 
 Image = npt.NDArray[np.uint8] | bytes
-
-ACTION_OPTIONS: dict[str, str] = {
-    "A": "go toward the selected image (turn to face it, then go forward)",
-    "B": "turn left by Degree degrees, then go forward",
-    "C": "turn right by Degree degrees, then go forward",
-    "D": "turn around (180 degrees) without moving forward",
-    "E": "stop: the destination is reached",
-}
-"""The step's action options (SPEC.md section 4), by letter."""
-
-FRONTAL_YAWS_DEG = (30.0, 0.0, -30.0)
-PANORAMA_YAWS_DEG = tuple(30.0 * i for i in range(12))
 
 
 def _as_tags(tags: Any, n_images: int) -> tuple[tuple[str, ...], ...]:
@@ -188,7 +179,20 @@ def _image_marker(index: int) -> str:
 
 
 def _default_template_dir() -> str:
-    return str(resources.files("fastsmartway").joinpath("prompts"))
+    """The package's templates: inside the installed package (wheel, or a wheel built from
+    the sdist), else the repository's top-level ``prompts/`` next to ``src/`` (an editable
+    install or a source checkout)."""
+    packaged = resources.files("fastsmartway").joinpath("prompts")
+    if packaged.is_dir():
+        return str(packaged)
+    source = Path(__file__).resolve().parent.parent.parent / "prompts"
+    if (source / "task.j2").is_file():
+        return str(source)
+    raise TemplateError(
+        "task.j2",
+        f"the package's templates are missing: neither {packaged} nor {source} holds them "
+        "(reinstall fastsmartway)",
+    )
 
 
 def _check(value: Any, kind: type, name: str) -> None:
@@ -223,7 +227,8 @@ class PromptLibrary:
                     f"template_dir: expected a folder of templates, got {path!r}"
                 )
             search.insert(0, path)
-        env = jinja2.Environment(
+        # sandboxed: a user's template cannot reach Python internals (docs/failures.md)
+        env = jinja2.sandbox.ImmutableSandboxedEnvironment(
             loader=jinja2.FileSystemLoader(search),
             undefined=jinja2.StrictUndefined,
             autoescape=False,
@@ -251,10 +256,21 @@ class PromptLibrary:
             raise TemplateError(
                 name, f"syntax error in {err.name} line {err.lineno}: {err.message}"
             ) from err
+        except jinja2.exceptions.SecurityError as err:
+            raise TemplateError(name, f"refused by the sandbox: {err}") from err
         except jinja2.TemplateError as err:
             raise TemplateError(name, str(err)) from err
+        except RecursionError as err:
+            raise TemplateError(name, "the template includes or calls itself without end") from err
 
-    def _prompt(self, name: str, variables: dict[str, Any], images: Sequence[ImagePart]) -> Prompt:
+    def _prompt(
+        self,
+        name: str,
+        variables: dict[str, Any],
+        images: Sequence[ImagePart],
+        phase: str,
+        keys: tuple[str, ...] = (),
+    ) -> Prompt:
         blocks = self._blocks(name, variables)
         if "user" not in blocks:
             raise TemplateError(name, "expected a {% block user %}")
@@ -267,7 +283,7 @@ class PromptLibrary:
         missing = sorted(set(range(1, len(images) + 1)) - set(placed))
         if missing:
             raise TemplateError(name, f"images never placed with image(i): {missing}")
-        return Prompt(tuple(messages))
+        return Prompt(tuple(messages), phase, keys)
 
     @staticmethod
     def _parts(
@@ -322,7 +338,7 @@ class PromptLibrary:
             "images": items,
             "sentences": list(context.observation.sentences),
             "n_images": len(items),
-            "options": [(letter, ACTION_OPTIONS[letter]) for letter in options],
+            "options": [(letter, ACTION_OPTIONS[letter].meaning) for letter in options],
             "fpbr": bool(context.fpbr),
             "disambiguation": bool(context.disambiguation),
         }
@@ -331,7 +347,10 @@ class PromptLibrary:
         """The first-step prompt: task description, instruction, panorama images, tags, sentences."""
         _check(context, InitialContext, "the initial prompt")
         variables = self._common(context, "initial")
-        return self._prompt("initial.j2", variables, self._images(context.observation)[1])
+        keys = reply_keys("initial")
+        return self._prompt(
+            "initial.j2", variables, self._images(context.observation)[1], "initial", keys
+        )
 
     def render_step(self, context: StepContext) -> Prompt:
         """A frontal-step prompt: the three images, sentences, options and the carried context."""
@@ -356,7 +375,10 @@ class PromptLibrary:
             trajectory_summary=summary,
             instruction_progress=progress,
         )
-        return self._prompt("step.j2", variables, self._images(context.observation)[1])
+        keys = reply_keys("step", fpbr=context.fpbr, disambiguation=context.disambiguation)
+        return self._prompt(
+            "step.j2", variables, self._images(context.observation)[1], "step", keys
+        )
 
     def render_disambiguation(self, context: DisambiguationContext) -> Prompt:
         """A Disambiguation prompt: like the initial one, plus the history and the paper's three asks."""
@@ -364,7 +386,14 @@ class PromptLibrary:
         variables = self._common(context, "disambiguation")
         summary, progress = self._progress(context.history)
         variables.update(trajectory_summary=summary, instruction_progress=progress)
-        return self._prompt("disambiguation.j2", variables, self._images(context.observation)[1])
+        keys = reply_keys("disambiguation")
+        return self._prompt(
+            "disambiguation.j2",
+            variables,
+            self._images(context.observation)[1],
+            "disambiguation",
+            keys,
+        )
 
     def render_tagging(self, context: TaggingContext) -> Prompt:
         """The MLLM tagger's prompt: every image in one request."""
@@ -375,7 +404,8 @@ class PromptLibrary:
         if not parts:
             raise InvalidInputError("TaggingContext.images: expected at least one image, got none")
         items = [{"index": i, "label": f"Image {i}"} for i in range(1, len(parts) + 1)]
-        return self._prompt("tagging.j2", {"images": items, "max_tags": context.max_tags}, parts)
+        variables = {"images": items, "max_tags": context.max_tags}
+        return self._prompt("tagging.j2", variables, parts, "tagging")
 
     def render_reask(self, prompt: Prompt, raw_reply: str, error: DecisionParseError) -> Prompt:
         """``prompt`` followed by the model's reply and a correction listing the problems.

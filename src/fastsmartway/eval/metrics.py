@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..errors import InvalidInputError
 from . import _dtw
-from .errors import InvalidInputError
 
 __all__ = [
     "SUCCESS_DISTANCE_M",

@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from ._checks import jpeg_or_rgb
 from .errors import InvalidInputError
 
 __all__ = ["ImagePart", "Message", "Part", "Prompt", "Role", "TextPart"]
@@ -49,28 +50,7 @@ class ImagePart:
     label: str
 
     def __post_init__(self) -> None:
-        image = self.image
-        if isinstance(image, (bytes, bytearray, memoryview)):
-            data = bytes(image)
-            if not data.startswith(b"\xff\xd8"):
-                raise InvalidInputError(
-                    f"ImagePart.image: expected JPEG bytes (FF D8 ...), got {data[:4]!r}"
-                )
-            object.__setattr__(self, "image", data)
-        elif isinstance(image, np.ndarray):
-            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-                raise InvalidInputError(
-                    "ImagePart.image: expected an (H, W, 3) uint8 array, "
-                    f"got shape {image.shape} dtype {image.dtype}"
-                )
-            frozen = image.view()
-            frozen.flags.writeable = False
-            object.__setattr__(self, "image", frozen)
-        else:
-            raise InvalidInputError(
-                f"ImagePart.image: expected an (H, W, 3) uint8 array or JPEG bytes, "
-                f"got {type(image).__name__}"
-            )
+        object.__setattr__(self, "image", jpeg_or_rgb("ImagePart.image", self.image))
         if not isinstance(self.label, str):
             raise InvalidInputError(f"ImagePart.label: expected a str, got {self.label!r}")
 
@@ -133,11 +113,26 @@ class Message:
 
 @dataclass(frozen=True, slots=True)
 class Prompt(Sequence[Message]):
-    """An immutable sequence of messages, as sent to an MLLM."""
+    """An immutable sequence of messages, as sent to an MLLM.
+
+    Attributes:
+        messages: the messages, in order.
+        phase: what the prompt asks for, set by the renderer: ``"initial"``,
+            ``"step"``, ``"disambiguation"`` or ``"tagging"`` (None for a
+            hand-made prompt). A re-ask keeps its prompt's phase.
+        reply_keys: the top-level JSON keys the reply must have, in the order
+            the prompt asks for them (empty when not a decision prompt).
+
+    ``phase`` and ``reply_keys`` are metadata for MLLM adapters and
+    baselines; they are not sent and not part of :meth:`fingerprint`.
+    """
 
     messages: tuple[Message, ...]
+    phase: str | None = None
+    reply_keys: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "reply_keys", tuple(self.reply_keys))
         messages = tuple(self.messages)
         if not messages:
             raise InvalidInputError("Prompt.messages: expected at least one message, got none")
@@ -197,4 +192,4 @@ class Prompt(Sequence[Message]):
 
     def appended(self, *messages: Message) -> Prompt:
         """A new prompt with ``messages`` added at the end; this one is unchanged."""
-        return Prompt(self.messages + tuple(messages))
+        return Prompt(self.messages + tuple(messages), self.phase, self.reply_keys)

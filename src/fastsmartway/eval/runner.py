@@ -21,11 +21,11 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from ..episode import Episode
+from ..errors import DatasetError, InvalidInputError
+from ..navigator import Navigator
+from ..protocols import Robot, Sensor, Usage
 from . import metrics
-from .errors import DatasetError, InvalidInputError
-from .navigator import Navigator
-from .protocols import Robot, Sensor
-from .r2r import Episode
 
 __all__ = ["Environment", "EpisodeRow", "Report", "evaluate", "run_episode"]
 
@@ -148,6 +148,7 @@ def run_episode(
         reference = episode.gt_locations or episode.reference_path
         ndtw = metrics.ndtw(positions, reference, success_distance=success_distance)
         steps = max(1, len(result.records))
+        usage = result.usage or Usage()
         return EpisodeRow(
             **base,
             success=sr,
@@ -167,9 +168,9 @@ def run_episode(
             perception_s=sum(r.timings.perception for r in result.records) / steps,
             inference_s=sum(r.timings.inference for r in result.records) / steps,
             step_total_s=sum(r.timings.total for r in result.records) / steps,
-            prompt_tokens=result.usage.prompt_tokens,
-            completion_tokens=result.usage.completion_tokens,
-            total_tokens=result.usage.total_tokens,
+            prompt_tokens=usage.prompt_tokens,
+            completion_tokens=usage.completion_tokens,
+            total_tokens=usage.total_tokens,
             positions=[list(p) for p in positions],
         )
     except Exception as err:  # one failing episode never stops the others; recorded in its row
