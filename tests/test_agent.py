@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 import replies
@@ -13,6 +14,7 @@ from fastsmartway import (
     Failure,
     InvalidInputError,
     Move,
+    ObstacleScan,
     Phase,
     SpatialDescription,
     State,
@@ -58,6 +60,34 @@ def panorama(*distances):
             for i, d in enumerate(distances)
         ),
     )
+
+
+def scan(description):
+    """Columns every 0.25 degrees over each direction's azimuth range at its distance (an arc of
+    obstacle points); the outer frontal bins reach +-75 degrees, as three 90-degree views do."""
+    azimuths, distances = [], []
+    first, last = len(description.directions) - 1, 0
+    for i, d in enumerate(description.directions):
+        low, high = d.azimuth_range_deg
+        if description.kind == "frontal":
+            low = -75.0 if i == first else low
+            high = 75.0 if i == last else high
+        for a in np.arange(low, high, 0.25):
+            azimuths.append(a)
+            distances.append(np.nan if d.distance_m is None else d.distance_m)
+    return ObstacleScan(np.array(azimuths), np.array(distances), 0.25)
+
+
+def arc_free(distance, arc, heading, radius=0.18, margin=0.25):
+    """The corridor rule of docs/safety.md on an arc of obstacle points, literally."""
+    best = np.inf
+    for a in np.arange(arc[0], arc[1], 0.25):
+        d = np.radians(a - heading)
+        lateral = abs(distance * np.sin(d))
+        if distance * np.cos(d) > 0 and lateral < radius + distance * np.radians(0.25):
+            extent = np.sqrt(max(0.0, radius**2 - lateral**2))
+            best = min(best, distance * np.cos(d) - extent - margin)
+    return best
 
 
 STEPPING = State(phase=Phase.STEP, decisions=1)
@@ -123,9 +153,9 @@ CASES = [
         panorama(*wall(1.0, 0, 12)),
         parse_initial(replies.initial(1, 2.0)),
         CONFIG,
-        Move(0.0, 0.75),
+        Move(0.0, arc_free(1.0, (-22.5, 22.5), 0.0)),
         {},
-        ["measured clearance"],
+        ["corridor clearance"],
         [],
     ),
     (
@@ -178,31 +208,31 @@ CASES = [
         frontal(*wall(1.0, 2)),
         parse_step(replies.step("A", 2, 3.0)),
         CONFIG,
-        Move(0.0, 0.75),
+        Move(0.0, arc_free(1.0, (-12.0, 12.0), 0.0)),
         {},
-        ["measured clearance"],
+        ["corridor clearance"],
         [],
     ),
     (
-        "step B 45: left, checked in the left-60 bin",
+        "step B 45: left, the corridor meets the left-60 bin's obstacles",
         STEPPING,
         frontal(*wall(1.25, 0)),
         parse_step(replies.step("B", 1, 2.0, 45)),
         CONFIG,
-        Move(45.0, 1.0),
+        Move(45.0, arc_free(1.25, (36.0, 75.0), 45.0)),
         {},
-        ["measured clearance"],
+        ["corridor clearance"],
         [],
     ),
     (
-        "step C 20: right, checked in the right-30 bin",
+        "step C 20: right, the corridor meets the right-30 bin's obstacles",
         STEPPING,
         frontal(*wall(0.5, 3)),
         parse_step(replies.step("C", 3, 2.0, 20)),
         CONFIG,
-        Move(-20.0, 0.25),
+        Move(-20.0, arc_free(0.5, (-36.0, -12.0), -20.0)),
         {},
-        ["measured clearance"],
+        ["corridor clearance"],
         [],
     ),
     (
@@ -213,18 +243,18 @@ CASES = [
         CONFIG,
         Move(90.0, 0.0),
         {},
-        ["direction outside"],
+        ["the corridor toward +90.0 degrees runs outside"],
         [],
     ),
     (
-        "step C 60: the span's edge is observed",
+        "step C 60: the corridor leaves the views' coverage: turn only",
         STEPPING,
         frontal(),
         parse_step(replies.step("C", 3, 1.0, 60)),
         CONFIG,
-        Move(-60.0, 1.0),
+        Move(-60.0, 0.0),
         {},
-        [],
+        ["the corridor toward -60.0 degrees runs outside"],
         [],
     ),
     (
@@ -389,7 +419,7 @@ def test_transition_table(
     name, state, description, outcome, config, command, fields, clamps, notes
 ):
     """Each rule gives the expected command, state, clamps and notes."""
-    result = transition(state, description, outcome, config)
+    result = transition(state, description, outcome, config, scan(description))
     if command is None:
         assert result.command is None
     elif isinstance(command, Stop):

@@ -32,7 +32,7 @@ def cameras(draw):
             fx=draw(st.floats(2.0, 60.0)),
             fy=draw(st.floats(2.0, 60.0)),
             cx=draw(st.floats(-2.0, width + 2.0)),
-            cy=draw(st.floats(-2.0, height + 2.0)),
+            cy=draw(st.floats(-2.0, height - 1.0)),  # the lowest row at or below the axis
             width=width,
             height=height,
         )
@@ -45,8 +45,11 @@ def random_views(draw, n_views=None):
     n = draw(st.integers(1, 4)) if n_views is None else n_views
     seed = draw(st.integers(0, 2**32 - 1))
     rng = np.random.default_rng(seed)
-    pitch = draw(st.floats(-40.0, 40.0))
-    height = draw(st.floats(0.2, 2.0))
+    # pitches for which the lowest image row looks at or below the horizon (View requires it)
+    lowest = math.degrees(math.atan2(intrinsics.height - 1 - intrinsics.cy, intrinsics.fy))
+    low = max(-40.0, -lowest)
+    pitch = draw(st.floats(low, min(89.0, max(40.0, low + 10.0))))
+    height = draw(st.floats(0.51, 2.0))  # above every band bottom the configs draw (<= 0.5)
     out = []
     for _ in range(n):
         depth = rng.uniform(0.05, 12.0, (intrinsics.height, intrinsics.width)).astype(np.float32)

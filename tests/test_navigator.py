@@ -154,18 +154,20 @@ def test_anti_stuck_turns_right_when_the_sentences_repeat():
 
 
 def test_safety_clamp_against_a_wall_one_metre_ahead():
-    """The model asks for 3 m toward a wall 1 m away: the robot is sent 0.75 m and the clamp is recorded."""
+    """The model asks for 3 m toward a wall 1 m away: the robot is sent 1 - 0.18 - 0.25 m and the clamp is recorded."""
     sensor = FixedSensor([make_view(y, 1.0) for y in (30.0, 0.0, -30.0)])
     robot = RecordingRobot()
     mllm = ScriptedMLLM([replies.initial(1, 0.5), replies.step("A", 2, 3.0), replies.step("E")])
     result = navigator([], mllm=mllm, sensor=sensor, robot=robot).run(INSTRUCTION)
     move = robot.commands[1]
     assert move.turn_deg == 0.0
-    assert move.forward_m == pytest.approx(1.0 - 0.25, abs=1e-3)
+    assert move.forward_m == pytest.approx(1.0 - 0.18 - 0.25, abs=1e-3)
     clamp = result.records[1].clamps[-1]
-    assert "measured clearance" in clamp.reason
+    assert "corridor clearance" in clamp.reason
     assert clamp.requested_m == 3.0
-    assert clamp.allowed_m == pytest.approx(0.75, abs=1e-3)
+    assert clamp.allowed_m == pytest.approx(1.0 - 0.18 - 0.25, abs=1e-3)
+    assert clamp.limit_distance_m == pytest.approx(1.0, abs=1e-3)
+    assert abs(clamp.limit_azimuth_deg) < 1.0
 
 
 def test_reask_recovers_from_a_bad_reply():

@@ -78,9 +78,21 @@ def test_describer_on_simulator_views_reads_the_wall_distance():
     )
 
 
-def test_collision_stops_the_robot_at_the_wall():
-    """Driving 5 m at a wall 3 m ahead stops at the wall face minus the robot radius, reporting a collision."""
+def test_guard_stops_the_robot_short_of_the_wall():
+    """With the motion guard (the default), driving 5 m at a wall 3 m ahead stops before touching it."""
     world = sim.Simulator(hall())
+    world.place(3.0, 0.0, 0.0)
+    result = world.execute(Move(0.0, 5.0))
+    assert result.guard_stopped
+    assert not result.collided
+    gap = (6.0 - T) - (world.x + 0.18)  # wall face minus the robot's front edge
+    assert world.guard.safety_margin_m - 0.01 <= gap <= world.guard.safety_margin_m + 0.05
+    assert world.guard_stops == 1
+
+
+def test_collision_stops_the_robot_at_the_wall():
+    """Without a guard, driving 5 m at a wall 3 m ahead stops at the wall face minus the robot radius, reporting a collision."""
+    world = sim.Simulator(hall(), guard=None)
     world.place(3.0, 0.0, 0.0)
     result = world.execute(Move(0.0, 5.0))
     assert result.collided

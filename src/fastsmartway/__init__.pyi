@@ -34,6 +34,14 @@ from .chat import (
     Prompt as Prompt,
     TextPart as TextPart,
 )
+from .clearance import (
+    CorridorLimit as CorridorLimit,
+    GuardDecision as GuardDecision,
+    MotionGuard as MotionGuard,
+    ObstacleScan as ObstacleScan,
+    corridor_clearance as corridor_clearance,
+    scan_obstacles as scan_obstacles,
+)
 from .client import (
     OpenAIChat as OpenAIChat,
     RetryPolicy as RetryPolicy,

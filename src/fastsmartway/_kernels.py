@@ -270,3 +270,60 @@ def panorama_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, 
             if value < mins[i]:
                 mins[i] = value
     return _means(sums, counts, mins)
+
+
+@njit(cache=True, nogil=True)
+def corridor(azimuth, distance, heading, radius, margin, window, cell, tolerance):
+    """Free travel of a disc robot along ``heading`` through the scanned columns.
+
+    ``azimuth`` and ``distance`` are one column scan (radians in (-pi, pi],
+    metres, NaN for a column without data). A column's nearest obstacle at
+    ground distance ``g`` and ``d = azimuth - heading`` lies ``g cos d`` along
+    the drive line and ``g |sin d|`` beside it; it is in the corridor when
+    that lateral offset is below ``radius`` plus ``g * tolerance`` (the
+    angular gap between neighbouring columns, so an obstacle between two
+    columns still counts). The robot's centre may travel ``g cos d`` minus
+    the disc's extent toward the point, ``sqrt(radius^2 - lateral^2)``,
+    minus ``margin``: the disc's edge stops ``margin`` short of the point.
+
+    The corridor beyond the near ring around the robot spans the azimuths
+    ``heading +- window``; those must be covered by
+    columns, each ``cell`` radians of that span holding one, and none of
+    them may lack data. Returns ``(free_m, limiting_index, status)``:
+    status 0 with the index of the limiting column (-1: no column limits,
+    ``free_m`` is +inf), 1 the span is not covered (``limiting_index`` -1),
+    2 a column in the span has no data (its index).
+    """
+    # whole cells of at least ``cell`` radians over the span, so that no partial cell at
+    # its edge can be too narrow to hold a column
+    n_cells = max(1, int(2.0 * window / cell))
+    per_cell = n_cells / (2.0 * window)
+    seen = np.zeros(n_cells, np.bool_)
+    best = np.inf
+    best_index = -1
+    for i in range(azimuth.shape[0]):
+        d = azimuth[i] - heading
+        d = d - _TWO_PI * math.ceil((d - math.pi) / _TWO_PI)
+        g = distance[i]
+        if -window <= d <= window:
+            k = min(n_cells - 1, int((d + window) * per_cell))
+            seen[k] = True
+            if math.isnan(g):
+                return 0.0, i, 2
+        if math.isnan(g):
+            continue
+        along = g * math.cos(d)
+        if along <= 0.0:
+            continue
+        lateral = g * abs(math.sin(d))
+        if lateral >= radius + g * tolerance:
+            continue
+        extent = math.sqrt(max(0.0, radius * radius - lateral * lateral))
+        free = along - extent - margin
+        if free < best:
+            best = free
+            best_index = i
+    for k in range(n_cells):
+        if not seen[k]:
+            return 0.0, -1, 1
+    return max(0.0, best), best_index, 0

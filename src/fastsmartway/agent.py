@@ -17,13 +17,14 @@ from typing import Any
 from . import _checks
 from .actions import ACTION_OPTIONS, OPTIONS
 from .camera import wrap_deg
+from .clearance import ObstacleScan, corridor_clearance
 from .decisions import (
     DisambiguationDecision,
     InitialDecision,
     StepDecision,
     UpdatedHistory,
 )
-from .describe import DescriberConfig, Direction, SpatialDescription
+from .describe import DescriberConfig, SpatialDescription
 from .errors import InvalidInputError
 from .protocols import Command, Move, Stop
 
@@ -65,7 +66,10 @@ class AgentConfig:
         max_parse_retries: re-asks after an unparseable reply (0 disables).
         max_consecutive_failures: failed steps in a row that end the episode.
         max_step_m: the longest forward motion of one step, metres.
-        safety_margin_m: kept between the robot and the measured obstacle, metres.
+        safety_margin_m: the gap kept between the robot's edge and the nearest
+            measured obstacle along the drive corridor, metres.
+        robot_radius_m: the radius of the robot's footprint (a disc), metres;
+            the drive corridor is twice as wide (``docs/safety.md``).
         anti_stuck_turn_deg: added to the turn when the frontal sentences repeat
             (negative: a slight right turn, as in the paper).
         frontal_yaws_deg: the yaws of images 1, 2, 3 of a step (left, front, right).
@@ -84,6 +88,7 @@ class AgentConfig:
     max_consecutive_failures: int = 3
     max_step_m: float = 3.0
     safety_margin_m: float = 0.25
+    robot_radius_m: float = 0.18
     anti_stuck_turn_deg: float = -15.0
     frontal_yaws_deg: tuple[float, ...] = (30.0, 0.0, -30.0)
     panorama_yaws_deg: tuple[float, ...] = tuple(30.0 * i for i in range(12))
@@ -106,9 +111,13 @@ class AgentConfig:
             ("max_observed_objects", 0),
         ):
             _checks.integer(f"AgentConfig.{name}", getattr(self, name), low)
-        for name in ("max_step_m", "safety_margin_m"):
+        for name in ("max_step_m", "safety_margin_m", "robot_radius_m"):
             object.__setattr__(
                 self, name, _checks.non_negative(f"AgentConfig.{name}", getattr(self, name))
+            )
+        if self.robot_radius_m <= 0.0:
+            raise InvalidInputError(
+                f"AgentConfig.robot_radius_m: expected a radius > 0 metres, got {self.robot_radius_m!r}"
             )
         object.__setattr__(
             self,
@@ -154,11 +163,17 @@ class Failure:
 
 @dataclass(frozen=True, slots=True)
 class Clamp:
-    """A limit applied to the forward motion: what was asked, what was allowed, and why."""
+    """A limit applied to the forward motion: what was asked, what was allowed, and why.
+
+    ``limit_azimuth_deg`` and ``limit_distance_m`` locate the column that
+    limited the corridor (robot frame at the observation), when one did.
+    """
 
     reason: str
     requested_m: float
     allowed_m: float
+    limit_azimuth_deg: float | None = None
+    limit_distance_m: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,46 +225,48 @@ def observe_objects(state: State, tags: Sequence[Sequence[str]], limit: int) -> 
     return dataclasses.replace(state, observed_objects=kept)
 
 
-def _direction_at(description: SpatialDescription, azimuth_deg: float) -> Direction | None:
-    """The described direction whose azimuth range holds ``azimuth_deg`` (None: outside)."""
-    azimuth = wrap_deg(azimuth_deg)
-    for direction in description.directions:
-        low, high = direction.azimuth_range_deg
-        if low <= azimuth < high or (
-            azimuth == high and high == description.directions[0].azimuth_range_deg[1]
-        ):
-            return direction
-    return None
-
-
 def _forward(
-    requested_m: float, direction: Direction | None, config: AgentConfig
+    requested_m: float, heading_deg: float, obstacles: ObstacleScan | None, config: AgentConfig
 ) -> tuple[float, tuple[Clamp, ...]]:
-    """The forward distance allowed toward ``direction``, and the clamps applied."""
+    """The forward distance allowed along ``heading_deg`` (robot frame at the observation),
+    and the clamps applied: max_step_m, then the drive corridor (``docs/safety.md``)."""
     clamps = []
     allowed = max(0.0, requested_m)
-    if direction is None:
-        clamps.append(Clamp("direction outside the observed span: turn only", requested_m, 0.0))
-        return 0.0, tuple(clamps)
-    if direction.min_distance_m is None:
-        clamps.append(
-            Clamp(f"no depth data toward '{direction.label}': turn only", requested_m, 0.0)
+    if obstacles is None:
+        return 0.0, (Clamp("no obstacle scan of the views: turn only", requested_m, 0.0),)
+    limit = corridor_clearance(
+        obstacles,
+        heading_deg,
+        robot_radius_m=config.robot_radius_m,
+        safety_margin_m=config.safety_margin_m,
+    )
+    heading = f"{limit.heading_deg:+.1f} degrees"
+    if limit.status == "uncovered":
+        reason = f"the corridor toward {heading} runs outside the views' coverage: turn only"
+        return 0.0, (Clamp(reason, requested_m, 0.0),)
+    if limit.status == "no_data":
+        reason = (
+            f"no depth data in the corridor toward {heading} (column at "
+            f"{limit.azimuth_deg:+.1f} degrees): turn only"
         )
-        return 0.0, tuple(clamps)
+        return 0.0, (Clamp(reason, requested_m, 0.0, limit.azimuth_deg),)
     if allowed > config.max_step_m:
         clamps.append(Clamp(f"max_step_m ({config.max_step_m:g} m)", allowed, config.max_step_m))
         allowed = config.max_step_m
-    clearance = max(0.0, direction.min_distance_m - config.safety_margin_m)
-    if allowed > clearance:
+    if allowed > limit.free_m:
+        what = "obstacle" if limit.status == "obstacle" else "end of the sensor's range"
         clamps.append(
             Clamp(
-                f"measured clearance toward '{direction.label}' ({direction.min_distance_m:.2f} m "
-                f"minus {config.safety_margin_m:g} m margin)",
+                f"corridor clearance toward {heading}: {what} at {limit.azimuth_deg:+.1f} degrees, "
+                f"{limit.distance_m:.2f} m ({config.robot_radius_m:g} m robot radius, "
+                f"{config.safety_margin_m:g} m margin)",
                 allowed,
-                clearance,
+                limit.free_m,
+                limit.azimuth_deg,
+                limit.distance_m,
             )
         )
-        allowed = clearance
+        allowed = limit.free_m
     return allowed, tuple(clamps)
 
 
@@ -270,6 +287,7 @@ def transition(
     description: SpatialDescription,
     outcome: Decision | Failure,
     config: AgentConfig,
+    obstacles: ObstacleScan | None = None,
 ) -> Transition:
     """Apply one decision (or failure) to the state.
 
@@ -279,6 +297,10 @@ def transition(
             in INITIAL and DISAMBIGUATE, the frontal description in STEP.
         outcome: the parsed decision of the state's phase, or a Failure.
         config: the agent's settings.
+        obstacles: the per-column obstacles of the same views
+            (:func:`~fastsmartway.scan_obstacles`); every forward motion is
+            clamped to the free corridor they leave. Without them the robot
+            only turns.
 
     Returns:
         The next state, the command (None for no motion), clamps and notes.
@@ -316,9 +338,9 @@ def transition(
             f"got {type(outcome).__name__}"
         )
     if isinstance(outcome, (InitialDecision, DisambiguationDecision)):
-        return _panorama(state, description, outcome, config)
+        return _panorama(state, description, outcome, config, obstacles)
     assert isinstance(outcome, StepDecision)
-    return _step(state, description, outcome, config)
+    return _step(state, description, outcome, config, obstacles)
 
 
 def _panorama(
@@ -326,6 +348,7 @@ def _panorama(
     description: SpatialDescription,
     decision: InitialDecision | DisambiguationDecision,
     config: AgentConfig,
+    obstacles: ObstacleScan | None,
 ) -> Transition:
     index = decision.selected_image - 1
     if index >= len(config.panorama_yaws_deg) or index >= len(description.directions):
@@ -334,7 +357,7 @@ def _panorama(
             f"{min(len(config.panorama_yaws_deg), len(description.directions))} panorama views were described"
         )
     turn = wrap_deg(config.panorama_yaws_deg[index])
-    forward, clamps = _forward(decision.safe_distance, description.directions[index], config)
+    forward, clamps = _forward(decision.safe_distance, turn, obstacles, config)
     if isinstance(decision, InitialDecision):
         history = UpdatedHistory(
             trajectory_summary=decision.trajectory_summary,
@@ -356,7 +379,11 @@ def _panorama(
 
 
 def _step(
-    state: State, description: SpatialDescription, decision: StepDecision, config: AgentConfig
+    state: State,
+    description: SpatialDescription,
+    decision: StepDecision,
+    config: AgentConfig,
+    obstacles: ObstacleScan | None,
 ) -> Transition:
     notes: list[str] = []
     carried = {
@@ -407,6 +434,6 @@ def _step(
     clamps: tuple[Clamp, ...] = ()
     if requested is not None:  # D turns around without moving
         # the clearance is checked where the robot will actually drive (after any anti-stuck turn)
-        forward, clamps = _forward(requested, _direction_at(description, turn), config)
+        forward, clamps = _forward(requested, wrap_deg(turn), obstacles, config)
     state = _after_decision(state, config, phase=Phase.STEP, **carried)
     return Transition(state, Move(wrap_deg(turn), forward), clamps, tuple(notes))

@@ -167,8 +167,10 @@ class View:
         yaw_deg: heading of the optical axis relative to the robot, degrees,
             counter-clockwise positive (+30 is 30 degrees to the left).
             Taken modulo 360 when compared.
-        height_m: height of the optical centre above the floor, metres.
-        pitch_deg: tilt of the camera, degrees, positive DOWN, in (-90, 90).
+        height_m: height of the optical centre above the floor, metres (> 0;
+            the describer also needs it above the obstacle band's bottom).
+        pitch_deg: tilt of the camera, degrees, positive DOWN, in (-90, 90);
+            with depth, the lowest image row must look below the horizon.
         rgb: the matching colour image, ``(H', W', 3)`` uint8 (its size may
             differ from the depth's) or already-encoded JPEG bytes.
         depth_scale: factor from stored depth values to metres (0.001 for
@@ -206,6 +208,10 @@ class View:
             raise InvalidInputError(
                 f"pitch_deg: expected a tilt in (-90, 90) degrees, got {pitch!r}"
             )
+        if height <= 0.0:
+            raise InvalidInputError(
+                f"height_m: expected the camera's height above the floor, > 0 metres, got {height!r}"
+            )
         object.__setattr__(self, "yaw_deg", yaw)
         object.__setattr__(self, "height_m", height)
         object.__setattr__(self, "pitch_deg", pitch)
@@ -217,6 +223,15 @@ class View:
             )
             k = self.intrinsics
             assert k is not None
+            # the lowest image row must look below the horizon, or no obstacle on the floor
+            # can ever be in view (docs/safety.md)
+            lowest_deg = pitch + math.degrees(math.atan2(k.height - 1 - k.cy, k.fy))
+            if lowest_deg < -1e-9:
+                raise InvalidInputError(
+                    f"pitch_deg: with this camera's field of view the lowest image row looks "
+                    f"{-lowest_deg:.1f} degrees above the horizon and the floor is never in view; "
+                    f"expected pitch_deg > {pitch - lowest_deg:.1f}, got {pitch!r}"
+                )
             rows = (
                 k.fx,
                 k.fy,

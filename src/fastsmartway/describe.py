@@ -300,8 +300,13 @@ _KernelInput = tuple[
 ]
 
 
-def _kernel_input(views: Any, argument: str) -> _KernelInput:
-    """The depth, camera-table and parameter tuples of ``views``, validated."""
+def _kernel_input(views: Any, argument: str, config: DescriberConfig) -> _KernelInput:
+    """The depth, camera-table and parameter tuples of ``views``, validated.
+
+    A camera at or below the obstacle band's bottom sees every point of the
+    rows used as floor, so its views would read "path is clear" whatever is
+    in front of it: refused (``docs/safety.md``).
+    """
     if isinstance(views, View):
         raise InvalidInputError(f"{argument}: expected a sequence of View, got a single View")
     if not isinstance(views, (list, tuple, Sequence)) or len(views) == 0:
@@ -319,6 +324,12 @@ def _kernel_input(views: Any, argument: str) -> _KernelInput:
         if view.depth is None:
             raise InvalidInputError(
                 f"{argument}[{index}]: the describer needs depth, but this View has none"
+            )
+        if view.height_m <= config.min_obstacle_height_m:
+            raise InvalidInputError(
+                f"{argument}[{index}].height_m: the camera must be above the obstacle band's "
+                f"bottom (min_obstacle_height_m = {config.min_obstacle_height_m:g} m) to see "
+                f"obstacles, got {view.height_m:g} m; lower min_obstacle_height_m for a low camera"
             )
         depths.append(view.depth)
         tables.append(view._table)
@@ -342,7 +353,9 @@ def column_distances(view: View, config: DescriberConfig | None = None) -> Colum
             is not a DescriberConfig.
     """
     config = _DEFAULT_CONFIG if config is None else _check_config(config)
-    azimuth, distance = _kernels.scan_columns(*_kernel_input([view], "view"), *config._scan_args)
+    azimuth, distance = _kernels.scan_columns(
+        *_kernel_input([view], "view", config), *config._scan_args
+    )
     azimuth_deg = np.degrees(azimuth)
     azimuth_deg.flags.writeable = False
     distance.flags.writeable = False
@@ -399,7 +412,7 @@ def describe_frontal(
     """
     config = _DEFAULT_CONFIG if config is None else _check_config(config)
     means, mins = _kernels.frontal_bins(
-        *_kernel_input(views, "views"), *config._scan_args, *config._frontal_args
+        *_kernel_input(views, "views", config), *config._scan_args, *config._frontal_args
     )
     layout = _frontal_layout(config.frontal_span_deg, config.frontal_bins)
     # kernel bins run right to left, the description left to right
@@ -432,7 +445,7 @@ def describe_panorama(
     config = _DEFAULT_CONFIG if config is None else _check_config(config)
     half = config.panorama_half_width_deg
     means, mins = _kernels.panorama_bins(
-        *_kernel_input(views, "views"), *config._scan_args, math.radians(half)
+        *_kernel_input(views, "views", config), *config._scan_args, math.radians(half)
     )
     mean_list = means.tolist()
     min_list = mins.tolist()

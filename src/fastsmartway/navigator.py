@@ -23,6 +23,7 @@ from ._version import __version__
 from .agent import AgentConfig, Decision, Failure, Phase, State, Transition
 from .camera import View, wrap_deg
 from .chat import Prompt
+from .clearance import ObstacleScan, scan_obstacles
 from .decisions import (
     disambiguation_schema,
     initial_schema,
@@ -397,7 +398,7 @@ class Navigator:
         start = self.clock()
         interrupt: BaseException | None = None
         try:
-            views, description = self._perceive(yaws, spec.panorama, timings)
+            views, description, obstacles = self._perceive(yaws, spec.panorama, timings)
             fields["sentences"] = list(description.sentences)
             tags = self._tag(views, timings, notes)
             fields["tags"] = tags
@@ -423,7 +424,7 @@ class Navigator:
                 fields["failure"] = f"{outcome.kind}: {outcome.message}"
             else:
                 fields["decision"] = outcome
-            step = agent.transition(state, description, outcome, self.config)
+            step = agent.transition(state, description, outcome, self.config, obstacles)
             notes.extend(step.notes)
             fields["clamps"] = list(step.clamps)
             fields["command"] = step.command
@@ -460,7 +461,7 @@ class Navigator:
 
     def _perceive(
         self, yaws: Sequence[float], panorama: bool, timings: dict[str, float]
-    ) -> tuple[list[View], SpatialDescription]:
+    ) -> tuple[list[View], SpatialDescription, ObstacleScan]:
         t = self.clock()
         try:
             views = list(self.sensor.observe(list(yaws)))
@@ -483,11 +484,13 @@ class Navigator:
                 if panorama
                 else describe_frontal(views, self.config.describer)
             )
+            # the safety clamp's input: every column of every view (docs/safety.md)
+            obstacles = scan_obstacles(views, self.config.describer)
         except InvalidInputError as err:
             raise _EpisodeEndedError(f"sensor error: unusable views: {err}") from err
         finally:
             timings["describe"] = self.clock() - t
-        return views, description
+        return views, description, obstacles
 
     def _tag(
         self, views: list[View], timings: dict[str, float], notes: list[str]
@@ -589,7 +592,7 @@ class Navigator:
         fields["motion"] = result
         if result.collided:
             notes.append("the robot reported a collision")
-        if getattr(result, "guard_stopped", False):
+        if result.guard_stopped:
             notes.append("the motion guard stopped the robot early")
         if (
             isinstance(command, Move)

@@ -141,16 +141,19 @@ Command = Move | Stop
 
 @dataclass(frozen=True, slots=True)
 class MotionResult:
-    """What the robot did: degrees actually turned, metres actually moved, whether it collided."""
+    """What the robot did: degrees actually turned, metres actually moved, whether it collided,
+    and whether a motion guard (:class:`~fastsmartway.MotionGuard`) stopped it short."""
 
     turned_deg: float
     moved_m: float
     collided: bool = False
+    guard_stopped: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "turned_deg", finite("MotionResult.turned_deg", self.turned_deg))
         object.__setattr__(self, "moved_m", non_negative("MotionResult.moved_m", self.moved_m))
         boolean("MotionResult.collided", self.collided)
+        boolean("MotionResult.guard_stopped", self.guard_stopped)
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
+from .. import _checks
 from ..camera import Intrinsics, View, wrap_deg
+from ..clearance import MotionGuard
 from ..episode import Episode, habitat_to_world, habitat_yaw_deg, world_to_habitat
 from ..errors import InvalidInputError
 from ..protocols import Command, MotionResult, Pose, Stop
@@ -66,6 +69,10 @@ class Simulator:
         robot_radius_m: the robot's footprint for collisions and geodesics.
         resolution_m: the occupancy grid's cell size.
         step_m: collision checking resolution along a forward motion.
+        guard: the motion guard run while driving (a fresh depth frame every
+            ``guard_step_m``); ``MotionGuard(robot_radius_m=robot_radius_m)`` by
+            default, None to drive blind (docs/safety.md).
+        guard_step_m: metres driven between two guard frames (0.25, VLN-CE's step).
     """
 
     def __init__(
@@ -79,6 +86,8 @@ class Simulator:
         robot_radius_m: float = 0.18,
         resolution_m: float = 0.05,
         step_m: float = 0.02,
+        guard: MotionGuard | Literal["default"] | None = "default",
+        guard_step_m: float = 0.25,
     ) -> None:
         if not isinstance(scene, Scene):
             raise InvalidInputError(f"scene: expected a Scene, got {type(scene).__name__}")
@@ -87,6 +96,14 @@ class Simulator:
         self.rgb_intrinsics = Intrinsics.from_hfov(rgb_size_px, rgb_size_px, hfov_deg)
         self.camera_height_m = camera_height_m
         self.step_m = step_m
+        self.robot_radius_m = robot_radius_m
+        self.guard = MotionGuard(robot_radius_m=robot_radius_m) if guard == "default" else guard
+        if self.guard is not None and not isinstance(self.guard, MotionGuard):
+            raise InvalidInputError(f"guard: expected a MotionGuard or None, got {guard!r}")
+        self.guard_step_m = _checks.non_negative("guard_step_m", guard_step_m)
+        if self.guard_step_m <= 0.0:
+            raise InvalidInputError(f"guard_step_m: expected metres > 0, got {guard_step_m!r}")
+        self.guard_stops = 0
         self.grid = OccupancyGrid.from_scene(scene, resolution_m, robot_radius_m)
         boxes = [*scene.walls, *scene.furniture]
         self._boxes = np.array(
@@ -205,26 +222,51 @@ class Simulator:
     # -- Robot --------------------------------------------------------------------------
 
     def execute(self, command: Command) -> MotionResult:
-        """Turn exactly, then drive straight until the distance is covered or the robot would collide."""
+        """Turn exactly, then drive straight until the distance is covered, the motion guard
+        stops the robot, or it would collide.
+
+        With a guard, every ``guard_step_m`` of the drive starts with a fresh forward depth
+        frame; the guard's allowance bounds the next increment (``MotionResult.guard_stopped``
+        says when it cut the motion short).
+        """
         if isinstance(command, Stop):
             return MotionResult(0.0, 0.0, False)
         turned = self.yaw_deg + command.turn_deg
         self.yaw_deg = wrap_deg(turned)
         heading = math.radians(self.yaw_deg)
         dx, dy = math.cos(heading), math.sin(heading)
-        travelled, collided = 0.0, False
-        while travelled < command.forward_m - 1e-9:
-            step = min(self.step_m, command.forward_m - travelled)
-            nx, ny = self.x + dx * step, self.y + dy * step
-            if not self.grid.is_free(nx, ny):
-                collided = True
-                break
-            self.x, self.y = nx, ny
-            travelled += step
+        travelled, collided, stopped = 0.0, False, False
+        goal = command.forward_m
+        while travelled < goal - 1e-9 and not collided:
+            leg = min(self.guard_step_m, goal - travelled)
+            if self.guard is not None:
+                decision = self.guard.check(goal, self._guard_view(), travelled)
+                if decision.stop:
+                    stopped = True
+                    break
+                leg = min(leg, decision.allowed_m)
+                if leg <= 1e-9:
+                    break
+            end = travelled + leg
+            while travelled < end - 1e-9:
+                step = min(self.step_m, end - travelled)
+                nx, ny = self.x + dx * step, self.y + dy * step
+                if not self.grid.is_free(nx, ny):
+                    collided = True
+                    break
+                self.x, self.y = nx, ny
+                travelled += step
         if collided:
             self.collisions += 1
+        if stopped:
+            self.guard_stops += 1
         self.trajectory.append((self.x, self.y))
-        return MotionResult(command.turn_deg, travelled, collided)
+        return MotionResult(command.turn_deg, travelled, collided, stopped)
+
+    def _guard_view(self) -> View:
+        """The forward depth frame the motion guard checks (no RGB: nothing else reads it)."""
+        depth, _, _ = self.render(self.yaw_deg, self.depth_intrinsics.width)
+        return View(depth=depth, intrinsics=self.depth_intrinsics, height_m=self.camera_height_m)
 
     def pose(self) -> Pose:
         return Pose(self.x, self.y, self.yaw_deg)
