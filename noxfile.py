@@ -47,3 +47,4 @@ def bench(session: nox.Session) -> None:
     session.run("python", "benchmarks/bench_prompts.py", *session.posargs)
     session.run("python", "benchmarks/bench_navigator.py")
     session.run("python", "benchmarks/bench_sim.py")
+    session.run("python", "benchmarks/bench_safety.py")

@@ -78,15 +78,16 @@ def scan(description):
     return ObstacleScan(np.array(azimuths), np.array(distances), 0.25)
 
 
-def arc_free(distance, arc, heading, radius=0.18, margin=0.25):
+def arc_free(distance, arc, heading, radius=0.18, margin=0.25, side=0.05):
     """The corridor rule of docs/safety.md on an arc of obstacle points, literally."""
     best = np.inf
+    inflated = radius + side
     for a in np.arange(arc[0], arc[1], 0.25):
         d = np.radians(a - heading)
         lateral = abs(distance * np.sin(d))
-        if distance * np.cos(d) > 0 and lateral < radius + distance * np.radians(0.25):
-            extent = np.sqrt(max(0.0, radius**2 - lateral**2))
-            best = min(best, distance * np.cos(d) - extent - margin)
+        if distance * np.cos(d) > 0 and lateral < inflated + distance * np.radians(0.25):
+            extent = np.sqrt(max(0.0, inflated**2 - lateral**2))
+            best = min(best, distance * np.cos(d) - extent - (margin - side))
     return best
 
 
@@ -214,12 +215,12 @@ CASES = [
         [],
     ),
     (
-        "step B 45: left, the corridor meets the left-60 bin's obstacles",
+        "step B 40: left, the corridor meets the left-60 bin's obstacles",
         STEPPING,
         frontal(*wall(1.25, 0)),
-        parse_step(replies.step("B", 1, 2.0, 45)),
+        parse_step(replies.step("B", 1, 2.0, 40)),
         CONFIG,
-        Move(45.0, arc_free(1.25, (36.0, 75.0), 45.0)),
+        Move(40.0, arc_free(1.25, (36.0, 75.0), 40.0)),
         {},
         ["corridor clearance"],
         [],

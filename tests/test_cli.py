@@ -133,13 +133,16 @@ def test_prompt_prints_the_rendered_prompt():
         ("eval", "--episodes", "0"),
         ("demo", "--mllm", "openai"),
         ("describe", "a.npy", "b.npy"),
+        ("describe", "a.npy", "--height", "-1"),
+        ("describe", "a.npy", "--height", "0.1"),
     ],
 )
 def test_bad_arguments_fail_cleanly(args, tmp_path):
     """Bad arguments: exit status 2, one line on stderr, no traceback."""
-    if args[0] == "describe" and len(args) == 3:
-        for name in args[1:]:
-            np.save(tmp_path / name, np.ones((8, 8), np.float32))
+    if args[0] == "describe" and len(args) >= 3:
+        for name in args[1:3]:
+            if name.endswith(".npy"):
+                np.save(tmp_path / name, np.ones((8, 8), np.float32))
     done = run(*args, cwd=tmp_path)
     assert done.returncode == 2
     assert "Traceback" not in done.stderr

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 
 import pytest
@@ -55,7 +57,14 @@ class Clock:
         return self.now
 
 
-def navigator(script, *, sensor=None, robot=None, tagger=None, config=None, mllm=None):
+def navigator(
+    script, *, sensor=None, robot=None, tagger=None, config=None, mllm=None, memory=False
+):
+    """A navigator over fakes. The fakes' views do not change when the robot moves, so the
+    obstacle memory (which moves remembered points with the robot) is off unless asked for."""
+    config = AgentConfig() if config is None else config
+    if not memory:
+        config = dataclasses.replace(config, obstacle_memory_steps=0)
     return Navigator(
         mllm if mllm is not None else ScriptedMLLM(script),
         sensor if sensor is not None else FixedSensor(),
@@ -452,3 +461,20 @@ def test_contract_checks_catch_broken_adapters():
             check(adapter)
     with pytest.raises(MLLMError, match="script"):
         ScriptedMLLM([]).complete(_any_prompt())
+
+
+def test_obstacle_memory_moves_with_the_robot():
+    """A wall seen 2 m ahead, then 1 m driven: the next step's clamp remembers it 1 m ahead, even
+    though the (fake) views still show it at 2 m."""
+    sensor = FixedSensor([make_view(y, 2.0) for y in (30.0, 0.0, -30.0)])
+    robot = RecordingRobot()
+    script = [replies.initial(1, 0.0), replies.step("A", 2, 1.0), replies.step("A", 2, 3.0)]
+    nav = navigator(script, sensor=sensor, robot=robot, memory=True)
+    nav.reset(INSTRUCTION)
+    for _ in range(3):
+        nav.step()
+    first, second = robot.commands[1], robot.commands[2]
+    assert first.forward_m == pytest.approx(1.0)
+    # without the memory the views' wall at 2 m would allow 2 - 0.18 - 0.25 = 1.57 m
+    assert 1.0 - 0.18 - 0.25 - 0.01 <= second.forward_m <= 0.65
+    assert nav.records[2].clamps[-1].limit_distance_m < 1.1

@@ -273,18 +273,21 @@ def panorama_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, 
 
 
 @njit(cache=True, nogil=True)
-def corridor(azimuth, distance, heading, radius, margin, window, cell, tolerance):
+def corridor(azimuth, distance, covers, heading, radius, margin, side, window, cell, tolerance):
     """Free travel of a disc robot along ``heading`` through the scanned columns.
 
     ``azimuth`` and ``distance`` are one column scan (radians in (-pi, pi],
     metres, NaN for a column without data). A column's nearest obstacle at
     ground distance ``g`` and ``d = azimuth - heading`` lies ``g cos d`` along
-    the drive line and ``g |sin d|`` beside it; it is in the corridor when
-    that lateral offset is below ``radius`` plus ``g * tolerance`` (the
-    angular gap between neighbouring columns, so an obstacle between two
-    columns still counts). The robot's centre may travel ``g cos d`` minus
-    the disc's extent toward the point, ``sqrt(radius^2 - lateral^2)``,
-    minus ``margin``: the disc's edge stops ``margin`` short of the point.
+    the drive line and ``g |sin d|`` beside it. The robot is a disc of
+    ``radius`` inflated by ``side`` (the gap kept beside it); a point is in
+    its corridor when that lateral offset is below the inflated radius plus
+    ``g * tolerance`` (the angular gap between neighbouring columns, so an
+    obstacle between two columns still counts). The robot's centre may
+    travel ``g cos d`` minus the inflated disc's extent toward the point,
+    ``sqrt(r^2 - lateral^2)``, minus what ``margin`` adds to ``side``: the
+    disc's edge stops ``margin`` short of a point dead ahead and passes
+    others at least ``side`` away.
 
     The corridor beyond the near ring around the robot spans the azimuths
     ``heading +- window``; those must be covered by
@@ -292,7 +295,9 @@ def corridor(azimuth, distance, heading, radius, margin, window, cell, tolerance
     them may lack data. Returns ``(free_m, limiting_index, status)``:
     status 0 with the index of the limiting column (-1: no column limits,
     ``free_m`` is +inf), 1 the span is not covered (``limiting_index`` -1),
-    2 a column in the span has no data (its index).
+    2 a column in the span has no data (its index). Only columns with
+    ``covers`` set count toward coverage and can be blind; the others (points
+    remembered from earlier views) only limit.
     """
     # whole cells of at least ``cell`` radians over the span, so that no partial cell at
     # its edge can be too narrow to hold a column
@@ -305,7 +310,7 @@ def corridor(azimuth, distance, heading, radius, margin, window, cell, tolerance
         d = azimuth[i] - heading
         d = d - _TWO_PI * math.ceil((d - math.pi) / _TWO_PI)
         g = distance[i]
-        if -window <= d <= window:
+        if covers[i] and -window <= d <= window:
             k = min(n_cells - 1, int((d + window) * per_cell))
             seen[k] = True
             if math.isnan(g):
@@ -316,10 +321,11 @@ def corridor(azimuth, distance, heading, radius, margin, window, cell, tolerance
         if along <= 0.0:
             continue
         lateral = g * abs(math.sin(d))
-        if lateral >= radius + g * tolerance:
+        inflated = radius + side
+        if lateral >= inflated + g * tolerance:
             continue
-        extent = math.sqrt(max(0.0, radius * radius - lateral * lateral))
-        free = along - extent - margin
+        extent = math.sqrt(max(0.0, inflated * inflated - lateral * lateral))
+        free = along - extent - max(0.0, margin - side)
         if free < best:
             best = free
             best_index = i

@@ -70,6 +70,10 @@ class AgentConfig:
             measured obstacle along the drive corridor, metres.
         robot_radius_m: the radius of the robot's footprint (a disc), metres;
             the drive corridor is twice as wide (``docs/safety.md``).
+        side_margin_m: the gap kept beside the robot as it passes obstacles, metres.
+        obstacle_memory_steps: the navigator also clamps against the obstacle
+            points of this many earlier observations, moved into the robot's
+            current frame by its reported motion (0: only the current views).
         anti_stuck_turn_deg: added to the turn when the frontal sentences repeat
             (negative: a slight right turn, as in the paper).
         frontal_yaws_deg: the yaws of images 1, 2, 3 of a step (left, front, right).
@@ -89,6 +93,8 @@ class AgentConfig:
     max_step_m: float = 3.0
     safety_margin_m: float = 0.25
     robot_radius_m: float = 0.18
+    side_margin_m: float = 0.05
+    obstacle_memory_steps: int = 3
     anti_stuck_turn_deg: float = -15.0
     frontal_yaws_deg: tuple[float, ...] = (30.0, 0.0, -30.0)
     panorama_yaws_deg: tuple[float, ...] = tuple(30.0 * i for i in range(12))
@@ -109,9 +115,10 @@ class AgentConfig:
             ("max_parse_retries", 0),
             ("max_consecutive_failures", 1),
             ("max_observed_objects", 0),
+            ("obstacle_memory_steps", 0),
         ):
             _checks.integer(f"AgentConfig.{name}", getattr(self, name), low)
-        for name in ("max_step_m", "safety_margin_m", "robot_radius_m"):
+        for name in ("max_step_m", "safety_margin_m", "robot_radius_m", "side_margin_m"):
             object.__setattr__(
                 self, name, _checks.non_negative(f"AgentConfig.{name}", getattr(self, name))
             )
@@ -239,6 +246,7 @@ def _forward(
         heading_deg,
         robot_radius_m=config.robot_radius_m,
         safety_margin_m=config.safety_margin_m,
+        side_margin_m=config.side_margin_m,
     )
     heading = f"{limit.heading_deg:+.1f} degrees"
     if limit.status == "uncovered":

@@ -30,6 +30,8 @@ __all__ = [
     "MotionGuard",
     "ObstacleScan",
     "corridor_clearance",
+    "merge_scans",
+    "remember_obstacles",
     "scan_obstacles",
 ]
 
@@ -56,12 +58,17 @@ class ObstacleScan:
         column_spacing_deg: the widest angle between neighbouring columns of
             any one view (the resolution of the scan).
         max_range_m: the describer's range (distances are clipped to it).
+        covers: bool ``(N,)``: the column was observed now and counts toward
+            the corridor's coverage; False for obstacle points remembered from
+            earlier views (:func:`remember_obstacles`), which only limit. All
+            True when omitted.
     """
 
     azimuth_deg: npt.NDArray[np.float64]
     distance_m: npt.NDArray[np.float64]
     column_spacing_deg: float
     max_range_m: float = 10.0
+    covers: npt.NDArray[np.bool_] | None = None
     _azimuth_rad: npt.NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -88,7 +95,17 @@ class ObstacleScan:
         if np.any(np.abs(azimuth) > 180.0):  # into (-180, 180], as wrap_deg does
             azimuth = azimuth - 360.0 * np.ceil((azimuth - 180.0) / 360.0)
         radians = np.radians(azimuth)
-        for array in (azimuth, distance, radians):
+        if self.covers is None:
+            covers = np.ones(azimuth.shape, np.bool_)
+        else:
+            covers = np.asarray(self.covers)
+            if covers.dtype != np.bool_ or covers.shape != azimuth.shape:
+                raise InvalidInputError(
+                    f"ObstacleScan.covers: expected a bool array of shape {azimuth.shape}, "
+                    f"got {covers.dtype} {covers.shape}"
+                )
+        object.__setattr__(self, "covers", covers)
+        for array in (azimuth, distance, radians, covers):
             if array.flags.writeable:
                 array.flags.writeable = False
         object.__setattr__(self, "azimuth_deg", azimuth)
@@ -120,6 +137,66 @@ def scan_obstacles(views: Sequence[View], config: DescriberConfig | None = None)
         default=math.pi,
     )
     return ObstacleScan(np.degrees(azimuth), distance, math.degrees(spacing), config.max_range_m)
+
+
+def remember_obstacles(
+    scan: ObstacleScan, turned_deg: float, moved_m: float, *, within_m: float = 4.0
+) -> ObstacleScan:
+    """The obstacle points of ``scan`` seen from where the robot is after a move.
+
+    The robot turned ``turned_deg`` (CCW) on the spot, then drove ``moved_m``
+    straight ahead (a :class:`~fastsmartway.MotionResult`). Only obstacle
+    points are kept (columns that saw free space or nothing say nothing
+    about the new place), those within ``within_m`` of the new position;
+    they do not count toward coverage (``covers`` False). A camera whose
+    field of view misses the floor near the robot cannot see a low obstacle
+    it stands next to: remembering what the earlier views saw keeps the
+    corridor check honest there (``docs/safety.md``).
+
+    Raises:
+        InvalidInputError: a value is not finite.
+    """
+    turn = math.radians(_checks.finite("turned_deg", turned_deg))
+    moved = _checks.finite("moved_m", moved_m)
+    within = _checks.non_negative("within_m", within_m)
+    keep = ~np.isnan(scan.distance_m) & (scan.distance_m < scan.max_range_m)
+    g = scan.distance_m[keep]
+    a = scan._azimuth_rad[keep] - turn
+    x = g * np.cos(a) - moved
+    y = g * np.sin(a)
+    distance = np.hypot(x, y)
+    near = distance <= within
+    azimuth = np.degrees(np.arctan2(y[near], x[near]))
+    if azimuth.size == 0:
+        azimuth, distance = np.zeros(1), np.full(1, scan.max_range_m)  # one harmless point
+    else:
+        distance = distance[near]
+    return ObstacleScan(
+        azimuth,
+        distance,
+        scan.column_spacing_deg,
+        scan.max_range_m,
+        np.zeros(azimuth.shape, np.bool_),
+    )
+
+
+def merge_scans(*scans: ObstacleScan) -> ObstacleScan:
+    """One scan of all the columns and points of ``scans`` (coverage from those that cover).
+
+    Raises:
+        InvalidInputError: no scan given.
+    """
+    if not scans:
+        raise InvalidInputError("scans: expected at least one ObstacleScan, got none")
+    if len(scans) == 1:
+        return scans[0]
+    return ObstacleScan(
+        np.concatenate([s.azimuth_deg for s in scans]),
+        np.concatenate([s.distance_m for s in scans]),
+        max(s.column_spacing_deg for s in scans),
+        max(s.max_range_m for s in scans),
+        np.concatenate([s.covers for s in scans]),
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,16 +240,18 @@ def corridor_clearance(
     *,
     robot_radius_m: float = 0.18,
     safety_margin_m: float = 0.25,
+    side_margin_m: float = 0.05,
     near_ring_m: float = NEAR_RING_M,
 ) -> CorridorLimit:
     """How far a disc robot may drive along ``heading_deg`` without touching a scanned obstacle.
 
     A column's obstacle at ground distance ``g`` and angle ``d`` off the
-    heading is in the corridor when ``g |sin d| < robot_radius_m`` (widened
-    by the scan's column spacing); the free travel is the minimum over those
-    columns of ``g cos d`` minus the disc's extent toward the point minus
-    ``safety_margin_m`` (the gap left between the disc's edge and the
-    obstacle). The corridor beyond ``near_ring_m`` from the robot's centre
+    heading is in the corridor when ``g |sin d| < robot_radius_m +
+    side_margin_m`` (widened by the scan's column spacing); the free travel
+    is the minimum over those columns of ``g cos d`` minus that inflated
+    disc's extent toward the point, minus the rest of ``safety_margin_m``: the
+    robot's edge stops ``safety_margin_m`` short of an obstacle dead ahead and
+    passes every other at least ``side_margin_m`` away. The corridor beyond ``near_ring_m`` from the robot's centre
     must lie within the scanned columns, and every column there must have
     data; otherwise the free travel is 0.
 
@@ -180,8 +259,10 @@ def corridor_clearance(
         scan: the step's columns (:func:`scan_obstacles`).
         heading_deg: the drive direction relative to the robot, CCW positive.
         robot_radius_m: the robot's footprint radius, metres (> 0).
-        safety_margin_m: the gap kept between the robot's edge and the
-            obstacle, metres (>= 0).
+        safety_margin_m: the gap kept between the robot's edge and an
+            obstacle ahead, metres (>= 0).
+        side_margin_m: the gap kept beside the robot while it passes an
+            obstacle, metres (0 <= side <= ``safety_margin_m`` is sensible).
         near_ring_m: the near ring's radius (> ``robot_radius_m`` for any
             coverage short of 180 degrees).
 
@@ -195,15 +276,18 @@ def corridor_clearance(
             f"robot_radius_m: expected a radius > 0 metres, got {robot_radius_m!r}"
         )
     margin = _checks.non_negative("safety_margin_m", safety_margin_m)
+    side = _checks.non_negative("side_margin_m", side_margin_m)
     ring = _checks.non_negative("near_ring_m", near_ring_m)
-    window = math.radians(corridor_window_deg(radius, ring))
+    window = math.radians(corridor_window_deg(radius + side, ring))
     spacing = math.radians(scan.column_spacing_deg)
     free, index, status = _kernels.corridor(
         scan._azimuth_rad,
         scan.distance_m,
+        scan.covers,
         math.radians(heading),
         radius,
         margin,
+        side,
         window,
         max(1.5 * spacing, 1e-6),
         spacing,
@@ -249,6 +333,7 @@ class MotionGuard:
         safety_margin_m: the gap kept between the robot's edge and obstacles
             while moving, metres; smaller than the planner's (the guard is the
             last line of defence, and stops only for what the plan missed).
+        side_margin_m: the gap kept beside the robot while it passes obstacles.
         stop_within_m: an allowance below this (with more of the command
             left) is a stop.
         describer: the obstacle band and range the frames are scanned with.
@@ -256,6 +341,7 @@ class MotionGuard:
 
     robot_radius_m: float = 0.18
     safety_margin_m: float = 0.05
+    side_margin_m: float = 0.02
     stop_within_m: float = 0.02
     describer: DescriberConfig = field(default_factory=DescriberConfig)
 
@@ -265,7 +351,7 @@ class MotionGuard:
             raise InvalidInputError(
                 f"MotionGuard.robot_radius_m: expected a radius > 0 metres, got {radius!r}"
             )
-        for name in ("safety_margin_m", "stop_within_m"):
+        for name in ("safety_margin_m", "side_margin_m", "stop_within_m"):
             _checks.non_negative(f"MotionGuard.{name}", getattr(self, name))
         _check_config(self.describer)
 
@@ -298,6 +384,7 @@ class MotionGuard:
             heading_deg,
             robot_radius_m=self.robot_radius_m,
             safety_margin_m=self.safety_margin_m,
+            side_margin_m=self.side_margin_m,
         )
         allowed = min(remaining, limit.free_m)
         stop = remaining > self.stop_within_m and allowed < self.stop_within_m

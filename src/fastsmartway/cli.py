@@ -9,6 +9,7 @@ import argparse
 import json
 import os
 import sys
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -164,7 +165,8 @@ class NavigatorFactory:
         if self.mllm == "oracle":
             model: Any = OracleMLLM(world)
         elif self.mllm == "random":
-            model = RandomMLLM(seed=hash(world.episode.episode_id) & 0xFFFF)
+            # CRC32, not hash(): string hashing is salted per process, so runs would differ
+            model = RandomMLLM(seed=zlib.crc32(str(world.episode.episode_id).encode()))
         else:
             from .client import OpenAIChat
 

@@ -23,7 +23,7 @@ from ._version import __version__
 from .agent import AgentConfig, Decision, Failure, Phase, State, Transition
 from .camera import View, wrap_deg
 from .chat import Prompt
-from .clearance import ObstacleScan, scan_obstacles
+from .clearance import ObstacleScan, merge_scans, remember_obstacles, scan_obstacles
 from .decisions import (
     disambiguation_schema,
     initial_schema,
@@ -257,6 +257,7 @@ class Navigator:
         self._trace: TraceWriter | None = None
         self._episodes = 0
         self._busy = threading.Lock()
+        self._memory: list[ObstacleScan] = []
 
     # -- episode control -----------------------------------------------------------
 
@@ -291,6 +292,7 @@ class Navigator:
         self._instruction = instruction
         self._state = agent.initial_state()
         self._records = []
+        self._memory = []
         self._episodes += 1
         if trace_path is None and self.trace_dir is not None:
             unique = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -424,12 +426,15 @@ class Navigator:
                 fields["failure"] = f"{outcome.kind}: {outcome.message}"
             else:
                 fields["decision"] = outcome
-            step = agent.transition(state, description, outcome, self.config, obstacles)
+            # the clamp sees the current views and the obstacles of the last few observations
+            clamp_scan = merge_scans(obstacles, *self._memory)
+            step = agent.transition(state, description, outcome, self.config, clamp_scan)
             notes.extend(step.notes)
             fields["clamps"] = list(step.clamps)
             fields["command"] = step.command
             self._state = step.state
-            self._act(step, timings, fields, notes)
+            motion = self._act(step, timings, fields, notes)
+            self._remember(obstacles, motion)
         except _EpisodeEndedError as end:
             reason = str(end)
             notes.append(reason)
@@ -572,12 +577,20 @@ class Navigator:
             )
         return outcome
 
+    def _remember(self, obstacles: ObstacleScan, motion: MotionResult | None) -> None:
+        """Keep the obstacle points of the last observations, moved into the robot's new frame."""
+        keep = self.config.obstacle_memory_steps
+        turned, moved = (0.0, 0.0) if motion is None else (motion.turned_deg, motion.moved_m)
+        self._memory = [
+            remember_obstacles(scan, turned, moved) for scan in [obstacles, *self._memory][:keep]
+        ]
+
     def _act(
         self, step: Transition, timings: dict[str, float], fields: dict[str, Any], notes: list[str]
-    ) -> None:
+    ) -> MotionResult | None:
         command = step.command
         if command is None:
-            return
+            return None
         t = self.clock()
         try:
             result = self.robot.execute(command)
@@ -610,6 +623,7 @@ class Navigator:
                 fields["pose"] = pose
             except Exception as err:  # the pose is optional; its failure is noted
                 notes.append(f"pose unavailable: {_error_text(err)}")
+        return result
 
     def _send_stop(self, notes: list[str]) -> None:
         try:
