@@ -90,3 +90,18 @@ def make_navigator(env):
     return Navigator(
         ScriptedMLLM([replies.initial(1, 2.0), replies.step("E")]), env.sensor, env.robot
     )
+
+
+class DyingEnvironment(PlaneEnvironment):
+    """Kills its own worker process (as the OOM killer would) when reset to episode 2."""
+
+    def reset(self, episode):
+        if str(episode.episode_id) == "2":
+            import os
+
+            os._exit(137)
+        super().reset(episode)
+
+
+def make_dying_environment():
+    return DyingEnvironment()

@@ -35,7 +35,8 @@ class FakeServer:
     """Answers POSTs from a script of actions; records every request.
 
     Actions: ``("json", status, body, headers)``, ``("raw", status, bytes, headers)``,
-    ``("sleep", seconds, action)``, ``("reset",)`` (half a body, then a TCP reset).
+    ``("sleep", seconds, action)``, ``("reset",)`` (half a body, then a TCP reset),
+    ``("trickle", seconds, bytes)`` (one byte at a time).
     An empty script answers 500.
     """
 
@@ -75,6 +76,20 @@ class FakeServer:
                 if kind == "sleep":
                     time.sleep(action[1])
                     return self.act(action[2])
+                if kind == "trickle":  # ("trickle", seconds between bytes, body bytes)
+                    data = action[2]
+                    self.send_response(200)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(data)))
+                    self.end_headers()
+                    try:
+                        for byte in data:
+                            self.wfile.write(bytes([byte]))
+                            self.wfile.flush()
+                            time.sleep(action[1])
+                    except OSError:
+                        pass  # the client gave up: expected
+                    return None
                 if kind == "reset":
                     self.send_response(200)
                     self.send_header("Content-Type", "application/json")

@@ -89,7 +89,7 @@ def test_eval_writes_markdown_and_json_reports(tmp_path):
     assert "| SR |" in done.stdout
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["episodes"] == 3
-    assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 3
+    assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 1 + 3  # settings, rows
 
 
 def test_describe_npy_and_png(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import math
 import multiprocessing
 
@@ -86,8 +87,9 @@ def test_resume_skips_finished_episodes(tmp_path):
         progress=False,
     )
     lines = results.read_text().splitlines()
-    assert len(lines) == 3
-    results.write_text(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])
+    assert len(lines) == 1 + 3  # the settings line, then one row per episode
+    assert json.loads(lines[0])["settings"]["episodes"] == ["1", "2", "3"]
+    results.write_text(lines[0] + "\n" + lines[1] + "\n" + lines[2][: len(lines[2]) // 2])
     factory = CountingFactory()
     resumed = evaluate(
         episodes(), factory, fake_env.make_navigator, results_path=results, progress=False

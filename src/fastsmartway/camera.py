@@ -138,7 +138,14 @@ def _depth_metres(
             raise InvalidInputError(
                 f"depth_scale: expected a positive factor to metres, got {scale!r}"
             )
-        metres = np.multiply(depth, scale, dtype=np.float32)
+        with np.errstate(over="ignore", invalid="ignore"):
+            metres = np.multiply(depth, scale, dtype=np.float32)
+        overflow = np.isinf(metres) & np.isfinite(depth)
+        if overflow.any():
+            raise InvalidInputError(
+                f"depth_scale: {scale!r} turns finite depths into infinity in float32 "
+                "(expected the factor from stored units to metres, e.g. 0.001)"
+            )
     elif depth.dtype == np.float32 and depth.flags.c_contiguous:
         metres = depth.view()  # no copy; the view is made read-only below
     else:

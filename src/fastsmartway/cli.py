@@ -80,6 +80,11 @@ def _parser() -> argparse.ArgumentParser:
         "--out", default="fastsmartway-eval", help="output folder (default fastsmartway-eval)"
     )
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start the results file over (by default a run resumes one with equal settings)",
+    )
     _mllm_flags(ev)
     _agent_flags(ev)
 
@@ -207,9 +212,9 @@ def _demo(args: argparse.Namespace) -> int:
     from .records import command_to_json
     from .sim import ProceduralEnvironment, draw_map, generate_episode, generate_scene
 
+    config = _config(args)  # bad settings fail before anything is printed or written
+    out = _out_folder(args.out)
     choice, openai = _choose_mllm(args)
-    config = _config(args)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scene = generate_scene(args.seed)
     episode = generate_episode(scene, args.seed)
@@ -275,6 +280,8 @@ def _demo(args: argparse.Namespace) -> int:
     draw_map(scene, out / "map.png", episode=episode, agent_path=agent)
     (out / "scene.json").write_text(scene.to_json())
     print(f"Wrote {out / 'trace.jsonl'}, {out / 'map.png'} and {out / 'scene.json'}")
+    if "AuthenticationError" in (result.done_reason or ""):
+        raise CommandError("the episode ended on an authentication error: check the API key")
     return 0
 
 
@@ -284,40 +291,79 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.episodes < 1 or args.runs < 1 or args.workers < 1:
         raise CommandError("--episodes, --runs and --workers must be positive")
+    config = _config(args)  # a bad setting fails before anything is written
+    out = _out_folder(args.out)
     choice, openai = _choose_mllm(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     episodes = procedural_episodes(args.episodes, args.seed)
+    settings = {
+        "mllm": choice,
+        "model": openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
+        if choice == "openai"
+        else choice,
+        "config": config.to_dict(),
+        "seed": args.seed,
+        "dataset": "procedural",
+    }
+    out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
         episodes,
         ProceduralEnvironment,
-        NavigatorFactory(choice, _config(args), openai),
+        NavigatorFactory(choice, config, openai),
         runs=args.runs,
         workers=args.workers,
         results_path=out / "results.jsonl",
         progress=not args.no_progress,
+        settings=settings,
+        fresh=args.fresh,
     )
     json_path, md_path = report.write(out)
     print(report.markdown())
     print(f"Wrote {json_path}, {md_path} and {out / 'results.jsonl'}")
+    reasons = [r.done_reason or r.error or "" for r in report.rows]
+    if reasons and all("AuthenticationError" in reason for reason in reasons):
+        raise CommandError(
+            "every episode ended on an authentication error: check the API key and its access"
+        )
     return 0
+
+
+def _out_folder(value: str) -> Path:
+    if not value.strip():
+        raise CommandError("--out: expected a folder name, got an empty string")
+    return Path(value)
+
+
+MAX_DEPTH_FILE_BYTES = 256 * 1024 * 1024
 
 
 def _load_depth(path: str, scale: float | None) -> Any:
     import numpy as np
 
     file = Path(path)
-    if not file.exists():
+    if not file.is_file():
         raise CommandError(f"{path}: no such file")
-    if file.suffix == ".npy":
-        return np.load(file), scale
-    if file.suffix == ".png":
-        from PIL import Image
+    if file.stat().st_size > MAX_DEPTH_FILE_BYTES:
+        raise CommandError(f"{path}: over {MAX_DEPTH_FILE_BYTES} bytes; not a depth image")
+    suffix = file.suffix.lower()
+    if suffix == ".npy":
+        try:
+            array = np.load(file, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as err:
+            raise CommandError(f"{path}: not a readable .npy array ({err})") from err
+        if not isinstance(array, np.ndarray):  # an .npz archive saved under a .npy name
+            raise CommandError(f"{path}: an .npz archive, expected one .npy array")
+        return array, scale
+    if suffix == ".png":
+        from PIL import Image, UnidentifiedImageError
 
-        with Image.open(file) as image:
-            array = np.array(image)
-        if array.dtype != np.uint16 and image.mode not in ("I;16", "I"):
-            raise CommandError(f"{path}: expected a 16-bit depth PNG, got mode {image.mode}")
+        try:
+            with Image.open(file) as image:
+                mode = image.mode
+                array = np.array(image)
+        except (UnidentifiedImageError, OSError, ValueError) as err:
+            raise CommandError(f"{path}: not a readable PNG ({err})") from err
+        if array.dtype != np.uint16 and mode not in ("I;16", "I"):
+            raise CommandError(f"{path}: expected a 16-bit depth PNG, got mode {mode}")
         if scale is None:
             raise CommandError(f"{path}: a 16-bit PNG needs --depth-scale (0.001 for millimetres)")
         return array.astype(np.uint16), scale
@@ -327,6 +373,7 @@ def _load_depth(path: str, scale: float | None) -> Any:
 def _describe(args: argparse.Namespace) -> int:
     from .camera import Intrinsics, View
     from .describe import describe_frontal, describe_panorama
+    from .errors import FastSmartWayError
 
     n = len(args.depth)
     if args.yaw:
@@ -346,11 +393,16 @@ def _describe(args: argparse.Namespace) -> int:
     views = []
     for path, yaw in zip(args.depth, yaws, strict=True):
         depth, scale = _load_depth(path, args.depth_scale)
-        if depth.ndim != 2:
-            raise CommandError(f"{path}: expected a 2-D depth image, got shape {depth.shape}")
-        k = Intrinsics.from_hfov(depth.shape[1], depth.shape[0], args.hfov)
-        views.append(View(depth=depth, intrinsics=k, yaw_deg=yaw, height_m=args.height, pitch_deg=args.pitch,
-                          depth_scale=scale))  # fmt: skip
+        if depth.ndim != 2 or depth.size == 0:
+            raise CommandError(
+                f"{path}: expected a non-empty 2-D depth image, got shape {depth.shape}"
+            )
+        try:
+            k = Intrinsics.from_hfov(depth.shape[1], depth.shape[0], args.hfov)
+            views.append(View(depth=depth, intrinsics=k, yaw_deg=yaw, height_m=args.height,
+                              pitch_deg=args.pitch, depth_scale=scale))  # fmt: skip
+        except FastSmartWayError as err:
+            raise CommandError(f"{path}: {err}") from err
     description = describe_panorama(views) if args.panorama else describe_frontal(views)
     print(description.text)
     return 0

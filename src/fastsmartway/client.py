@@ -58,7 +58,7 @@ ENVIRONMENT = {
     "FASTSMARTWAY_RESPONSE_FORMAT": "json_schema (default), json_object or none",
     "FASTSMARTWAY_IMAGE_DETAIL": "low (default), high or auto",
     "FASTSMARTWAY_MAX_TOKENS": "completion token limit (default 1024)",
-    "FASTSMARTWAY_TIMEOUT_S": "read timeout in seconds (default 60)",
+    "FASTSMARTWAY_TIMEOUT_S": "total deadline of one request in seconds, finite (default 120)",
     "FASTSMARTWAY_MAX_RETRIES": "retries after the first attempt (default 4)",
 }
 """The environment variables :meth:`OpenAIChat.from_env` reads, and what each means."""
@@ -66,6 +66,25 @@ ENVIRONMENT = {
 DEFAULT_AZURE_API_VERSION = "2024-10-21"
 _RETRY_STATUS = {408, 409, 429}
 _KEY_PATTERN = re.compile(r"(sk-[A-Za-z0-9_\-]{6,})|(Bearer\s+\S+)")
+
+
+def _loads_or_none(raw: str) -> Any:
+    try:
+        return json.loads(raw)
+    except (ValueError, RecursionError):
+        return None
+
+
+def _first_message(data: Any) -> dict[str, Any] | None:
+    try:
+        message = data["choices"][0]["message"]
+    except (KeyError, IndexError, TypeError):
+        return None
+    return message if isinstance(message, dict) else None
+
+
+class _DeadlineError(Exception):
+    """Internal: the request's total deadline passed while reading the response."""
 
 
 class _Secret:
@@ -166,7 +185,13 @@ class OpenAIChat:
         detail: the ``image_url.detail`` of every image (low / high / auto).
         jpeg_quality: quality of encoded RGB arrays (JPEG bytes pass untouched).
         max_image_side_px: downscale arrays whose longer side exceeds this.
-        connect_timeout_s, read_timeout_s: per request.
+        connect_timeout_s, read_timeout_s: per request: connecting, and the
+            longest wait for the next bytes of the response.
+        timeout_s: the total deadline of one request, from sending it to the
+            last byte of the response (a server trickling bytes cannot hold a
+            call longer); each retry has its own.
+        max_response_bytes: a response body larger than this is a
+            :class:`~fastsmartway.BadResponseError` (read no further).
         retry: the retry policy.
         http_client: an ``httpx.Client`` to use (proxies, tests); by default the
             client makes and owns one.
@@ -194,6 +219,8 @@ class OpenAIChat:
         max_image_side_px: int | None = None,
         connect_timeout_s: float = 10.0,
         read_timeout_s: float = 60.0,
+        timeout_s: float = 120.0,
+        max_response_bytes: int = 8 * 1024 * 1024,
         retry: RetryPolicy | None = None,
         http_client: httpx.Client | None = None,
         sleep: Callable[[float], None] = time.sleep,
@@ -218,9 +245,23 @@ class OpenAIChat:
         for name, value in (
             ("connect_timeout_s", connect_timeout_s),
             ("read_timeout_s", read_timeout_s),
+            ("timeout_s", timeout_s),
         ):
-            if not isinstance(value, (int, float)) or not value > 0:
-                raise InvalidInputError(f"{name}: expected seconds > 0, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or not value > 0
+            ):
+                raise InvalidInputError(f"{name}: expected finite seconds > 0, got {value!r}")
+        if (
+            isinstance(max_response_bytes, bool)
+            or not isinstance(max_response_bytes, int)
+            or max_response_bytes < 1024
+        ):
+            raise InvalidInputError(
+                f"max_response_bytes: expected an integer >= 1024, got {max_response_bytes!r}"
+            )
         if (
             isinstance(jpeg_quality, bool)
             or not isinstance(jpeg_quality, int)
@@ -250,7 +291,9 @@ class OpenAIChat:
         self.max_image_side_px = max_image_side_px
         self.retry = RetryPolicy() if retry is None else retry
         self._key = _Secret(api_key)
-        self._timeout = httpx.Timeout(read_timeout_s, connect=connect_timeout_s)
+        self._timeout = httpx.Timeout(min(read_timeout_s, timeout_s), connect=connect_timeout_s)
+        self.timeout_s = float(timeout_s)
+        self.max_response_bytes = max_response_bytes
         self._owns_client = http_client is None
         self._http = httpx.Client(timeout=self._timeout) if http_client is None else http_client
         self._sleep = sleep
@@ -290,7 +333,7 @@ class OpenAIChat:
             ("FASTSMARTWAY_RESPONSE_FORMAT", "response_format", str),
             ("FASTSMARTWAY_IMAGE_DETAIL", "detail", str),
             ("FASTSMARTWAY_MAX_TOKENS", "max_tokens", int),
-            ("FASTSMARTWAY_TIMEOUT_S", "read_timeout_s", float),
+            ("FASTSMARTWAY_TIMEOUT_S", "timeout_s", float),
         ):
             if env.get(variable):
                 try:
@@ -429,13 +472,12 @@ class OpenAIChat:
             with self._lock:
                 self._requests += 1
             try:
-                response = self._http.post(
-                    self.url,
-                    json=body,
-                    headers=self._headers(),
-                    params=params,
-                    timeout=self._timeout,
+                response, raw = self._post(body, params)
+            except _DeadlineError:
+                last = MLLMTimeoutError(
+                    f"the response from {self.url} took longer than timeout_s={self.timeout_s:g} s"
                 )
+                wait = self.retry.backoff(attempt, self._rng)
             except httpx.TimeoutException as err:
                 last = MLLMTimeoutError(
                     f"{type(err).__name__} after the configured timeout calling {self.url}"
@@ -449,8 +491,8 @@ class OpenAIChat:
             else:
                 status = response.status_code
                 if status < 400:
-                    return self._completion(response)
-                error = self._status_error(response)
+                    return self._completion(raw)
+                error = self._status_error(response, raw)
                 if not isinstance(error, (RateLimitError, ServerError)):
                     raise error
                 last = error
@@ -465,26 +507,58 @@ class OpenAIChat:
         assert last is not None
         raise RetriesExhaustedError(attempts, last) from last
 
+    def _post(
+        self, body: dict[str, Any], params: dict[str, str] | None
+    ) -> tuple[httpx.Response, str]:
+        """POST ``body`` and read the whole response within ``timeout_s`` and
+        ``max_response_bytes``; returns the response and its text."""
+        deadline = time.monotonic() + self.timeout_s
+        with self._http.stream(
+            "POST",
+            self.url,
+            json=body,
+            headers=self._headers(),
+            params=params,
+            timeout=self._timeout,
+        ) as response:
+            chunks: list[bytes] = []
+            size = 0
+            for chunk in response.iter_bytes():
+                size += len(chunk)
+                if size > self.max_response_bytes:
+                    raise BadResponseError(
+                        f"the response from {self.url} is over max_response_bytes="
+                        f"{self.max_response_bytes}; read no further"
+                    )
+                chunks.append(chunk)
+                if time.monotonic() > deadline:
+                    raise _DeadlineError
+            if time.monotonic() > deadline:
+                raise _DeadlineError
+            raw = b"".join(chunks).decode(response.encoding or "utf-8", errors="replace")
+        return response, raw
+
     # -- responses -----------------------------------------------------------------------
 
-    def _redact(self, text: str) -> str:
+    def _redact_key(self, text: str) -> str:
         key = self._key.reveal()
-        if key:
-            text = text.replace(key, "[redacted]")
-        return _KEY_PATTERN.sub("[redacted]", text)
+        return text.replace(key, "[redacted]") if key else text
+
+    def _redact(self, text: str) -> str:
+        return _KEY_PATTERN.sub("[redacted]", self._redact_key(text))
 
     def _excerpt(self, text: str, limit: int = 300) -> str:
         text = self._redact(text.replace("\n", " "))
         return text if len(text) <= limit else text[:limit] + "..."
 
-    def _status_error(self, response: httpx.Response) -> MLLMError:
+    def _status_error(self, response: httpx.Response, raw: str) -> MLLMError:
         status = response.status_code
         try:
-            detail = response.json().get("error", {})
+            detail = json.loads(raw).get("error", {})
             message = detail.get("message") if isinstance(detail, dict) else str(detail)
-        except (ValueError, AttributeError):
+        except (ValueError, AttributeError, RecursionError):
             message = None
-        text = self._excerpt(message or response.text or response.reason_phrase)
+        text = self._excerpt(str(message or raw or response.reason_phrase))
         where = f"HTTP {status} from {self.url}"
         if status in (401, 403):
             return AuthenticationError(
@@ -496,19 +570,16 @@ class OpenAIChat:
             return ServerError(f"{where}: {text}", status)
         return RequestRejectedError(f"{where}: {text}", status)
 
-    def _completion(self, response: httpx.Response) -> Completion:
-        raw = response.text
-        try:
-            data = json.loads(raw)
-        except ValueError as err:
-            raise BadResponseError(f"the body is not JSON: {self._excerpt(raw)!r}") from err
-        try:
-            choice = data["choices"][0]
-            message = choice["message"]
-        except (KeyError, IndexError, TypeError) as err:
-            raise BadResponseError(
-                f"no choices[0].message in the body: {self._excerpt(raw)!r}"
-            ) from err
+    def _completion(self, raw: str) -> Completion:
+        # errors are raised outside the except blocks: a decoder's exception holds the whole,
+        # unredacted body, and would stay reachable as __context__ even "from None"
+        data = _loads_or_none(raw)
+        if data is None:
+            raise BadResponseError(f"the body is not JSON: {self._excerpt(raw)!r}")
+        message = _first_message(data)
+        if message is None:
+            raise BadResponseError(f"no choices[0].message in the body: {self._excerpt(raw)!r}")
+        choice = data["choices"][0]
         finish = choice.get("finish_reason")
         refusal = message.get("refusal") if isinstance(message, dict) else None
         if refusal:
@@ -520,11 +591,13 @@ class OpenAIChat:
             )
         if finish == "content_filter":
             raise BadResponseError("the reply was withheld by the server's content filter")
-        content = message.get("content") if isinstance(message, dict) else None
+        content = message.get("content")
         if not isinstance(content, str) or not content.strip():
             raise BadResponseError(
-                f"the reply has no text content (content={content!r}, finish_reason={finish!r})"
+                f"the reply has no text content (content={self._excerpt(repr(content), 80)}, "
+                f"finish_reason={finish!r})"
             )
+        content = self._redact_key(content)  # a server that echoes the key never leaks it
         usage = None
         reported = data.get("usage")
         if isinstance(reported, dict):
@@ -533,10 +606,15 @@ class OpenAIChat:
                 completion_tokens = int(reported.get("completion_tokens") or 0)
                 total = int(reported.get("total_tokens") or prompt_tokens + completion_tokens)
                 usage = Usage(prompt_tokens, completion_tokens, total)
-            except (TypeError, ValueError):
-                usage = None
+            except (TypeError, ValueError, InvalidInputError):
+                usage = None  # a malformed usage block: the reply still counts, its usage not
         with self._lock:
             self._completions += 1
             if usage is not None:
                 self._usage = self._usage + usage
-        return Completion(content, str(data.get("model") or self.model), usage, finish)
+        return Completion(
+            content,
+            str(data.get("model") or self.model),
+            usage,
+            finish if isinstance(finish, str) else None,
+        )

@@ -27,6 +27,8 @@ from .actions import ACTION_OPTIONS, OPTIONS
 from .errors import DecisionParseError, InvalidInputError
 
 __all__ = [
+    "MAX_NESTING",
+    "MAX_REPLY_CHARS",
     "MAX_SAFE_DISTANCE_M",
     "DisambiguationDecision",
     "InitialDecision",
@@ -245,9 +247,17 @@ def _reject_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a JSON number")
 
 
-def _closing(text: str, start: int) -> int | None:
-    """Index of the brace that closes the one opened at ``start``; None if the text ends first."""
-    depth = 0
+MAX_REPLY_CHARS = 256 * 1024
+"""Replies longer than this (characters) are rejected unread, as a parse problem."""
+
+MAX_NESTING = 64
+"""JSON nested deeper than this (objects and arrays) is rejected as a parse problem."""
+
+
+def _span(text: str, start: int) -> tuple[int | None, int]:
+    """(index of the brace closing the one opened at ``start`` or None if the text ends first,
+    deepest nesting seen). One pass, strings skipped."""
+    depth = deepest = 0
     in_string = False
     escaped = False
     for index in range(start, len(text)):
@@ -263,64 +273,79 @@ def _closing(text: str, start: int) -> int | None:
             in_string = True
         elif char in "{[":
             depth += 1
+            deepest = max(deepest, depth)
         elif char in "}]":
             depth -= 1
             if depth == 0:
-                return index
-    return None
-
-
-def _malformed(text: str, start: int, message: str, pos: int) -> str:
-    if _closing(text, start) is None:
-        return (
-            f"reply: the JSON object starting at character {start} is cut off: "
-            "the reply ends before the object is closed"
-        )
-    return f"reply: the JSON object starting at character {start} is malformed: {message} (character {pos})"
+                return index, deepest
+    return None, deepest
 
 
 def extract_json_object(text: str) -> dict[str, Any]:
     """The one JSON object in ``text``, which may carry prose or a ```json fence around it.
 
+    Linear in the length of ``text``: each brace-delimited span is delimited
+    once and decoded once.
+
     Raises:
         DecisionParseError: no complete object, more than one, a duplicated
-            key, NaN/Infinity, or an object nested in malformed JSON.
+            key, NaN/Infinity, a malformed or cut-off object, nesting deeper
+            than :data:`MAX_NESTING`, or a reply over :data:`MAX_REPLY_CHARS`.
     """
     if not isinstance(text, str):
-        raise DecisionParseError(repr(text), [f"reply: expected text, got {type(text).__name__}"])
+        raise DecisionParseError(
+            repr(text)[:200], [f"reply: expected text, got {type(text).__name__}"]
+        )
+    if len(text) > MAX_REPLY_CHARS:
+        raise DecisionParseError(
+            text[:2000],
+            [f"reply: {len(text)} characters, over the {MAX_REPLY_CHARS}-character limit"],
+        )
     decoder = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
-    found: list[tuple[int, dict[str, Any]]] = []
-    failures: list[tuple[int, str, int]] = []
+    found: list[dict[str, Any]] = []
+    first_failure: str | None = None
     start = text.find("{")
     while start != -1:
+        end, deepest = _span(text, start)
+        if deepest > MAX_NESTING:
+            raise DecisionParseError(
+                text, [f"reply: JSON nested {deepest} levels deep, over the limit of {MAX_NESTING}"]
+            )
+        if end is None:
+            if not found:
+                raise DecisionParseError(
+                    text,
+                    [
+                        f"reply: the JSON object starting at character {start} is cut off: "
+                        "the reply ends before the object is closed"
+                    ],
+                )
+            break  # prose after the object opens a brace it never closes: not an object
         try:
-            value, end = decoder.raw_decode(text, start)
+            value, stop = decoder.raw_decode(text[: end + 1], start)
         except _DuplicateKeyError as err:
             raise DecisionParseError(text, [f"{err.key}: the key appears more than once"]) from err
         except json.JSONDecodeError as err:
-            failures.append((start, err.msg, err.pos))
-            start = text.find("{", start + 1)
-            continue
+            if first_failure is None:
+                first_failure = (
+                    f"reply: the JSON object starting at character {start} is malformed: "
+                    f"{err.msg} (character {err.pos})"
+                )
         except ValueError as err:
             raise DecisionParseError(text, [f"reply: {err}"]) from err
-        found.append((start, value))
-        start = text.find("{", end)
+        else:
+            if stop == end + 1 and isinstance(value, dict):
+                found.append(value)
+        start = text.find("{", end + 1)
     if not found:
-        if failures:
-            first, message, pos = failures[0]
-            raise DecisionParseError(text, [_malformed(text, first, message, pos)])
+        if first_failure is not None:
+            raise DecisionParseError(text, [first_failure])
         raise DecisionParseError(text, ["reply: no JSON object found; answer with one JSON object"])
     if len(found) > 1:
         raise DecisionParseError(
             text, [f"reply: expected exactly one JSON object, found {len(found)}"]
         )
-    position, obj = found[0]
-    for first, message, pos in failures:
-        closing = _closing(text, first)
-        if first < position and (closing is None or closing > position):
-            # the object found is a fragment of a larger, malformed one
-            raise DecisionParseError(text, [_malformed(text, first, message, pos)])
-    return obj
+    return found[0]
 
 
 # ----------------------------------------------------------------------------- validation

@@ -11,8 +11,10 @@ deviation across runs), the per-step latency breakdown and token usage.
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import math
 import os
+import pickle
 import statistics
 import traceback
 from collections.abc import Callable, Iterable, Sequence
@@ -301,28 +303,79 @@ class Report(BaseModel):
         return json_path, md_path
 
 
-def _read_rows(path: Path) -> list[EpisodeRow]:
-    """The rows of a results file. A damaged last line (a row cut off by an
-    interruption) is dropped from the file, so that appending goes on cleanly;
-    a damaged line before the last is an error."""
-    rows: list[EpisodeRow] = []
+MAX_RESULTS_BYTES = 1024 * 1024 * 1024
+"""The largest results file :func:`evaluate` reads back to resume (a guard against a wrong path)."""
+
+
+def _read_results(path: Path) -> tuple[dict[str, Any] | None, list[EpisodeRow]]:
+    """The settings header and the rows of a results file.
+
+    A damaged last line (a row cut off by an interruption) is dropped, and a
+    last line without its newline gets one, rewriting the file so that
+    appending goes on cleanly; a damaged line before the last is an error.
+    """
     if not path.exists():
-        return rows
-    lines = path.read_text(encoding="utf-8").splitlines()
+        return None, []
+    if not path.is_file():
+        raise DatasetError(f"{path}: not a regular file; expected a results file (JSONL)")
+    size = path.stat().st_size
+    if size > MAX_RESULTS_BYTES:
+        raise DatasetError(f"{path}: {size} bytes, over the {MAX_RESULTS_BYTES}-byte results limit")
+    with path.open("rb") as file:
+        data = file.read(MAX_RESULTS_BYTES + 1)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise DatasetError(f"{path}: not UTF-8 text; expected a results file (JSONL)") from err
+    lines = text.splitlines()
+    settings: dict[str, Any] | None = None
+    rows: list[EpisodeRow] = []
+    damaged = False
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         try:
+            if number == 1 and line.startswith('{"settings"'):
+                header = json.loads(line)
+                if not isinstance(header, dict) or not isinstance(header.get("settings"), dict):
+                    raise ValueError("not a settings header")
+                settings = header["settings"]
+                continue
             rows.append(EpisodeRow.model_validate_json(line))
-        except ValueError as err:
+        except (ValueError, RecursionError) as err:
             if number != len(lines):
                 raise DatasetError(
                     f"{path}:{number}: damaged result row before the end of the file"
                 ) from err
-            tmp = path.with_suffix(path.suffix + ".tmp")
-            tmp.write_text("".join(row.model_dump_json() + "\n" for row in rows), encoding="utf-8")
-            os.replace(tmp, path)
-    return rows
+            damaged = True
+    if damaged or (text and not text.endswith("\n")):
+        head = [] if settings is None else [json.dumps({"settings": settings}) + "\n"]
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(
+            "".join(head + [row.model_dump_json() + "\n" for row in rows]), encoding="utf-8"
+        )
+        os.replace(tmp, path)
+    return settings, rows
+
+
+def _check_picklable(pool: concurrent.futures.Executor, **factories: Any) -> None:
+    if not isinstance(pool, concurrent.futures.ProcessPoolExecutor):
+        return
+    for name, factory in factories.items():
+        try:
+            pickle.dumps(factory)
+        except Exception as err:  # pickling raises several types; each means the same here
+            raise InvalidInputError(
+                f"{name}: a process pool needs a picklable factory (a module-level function or "
+                f"class instance, not a lambda or local function), got {factory!r}: {err}"
+            ) from err
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    keys = sorted(set(old) | set(new))
+    return [
+        f"{k}: {old.get(k)!r} then, {new.get(k)!r} now" for k in keys if old.get(k) != new.get(k)
+    ]
 
 
 def evaluate(
@@ -339,6 +392,8 @@ def evaluate(
     require_stop: bool = True,
     inclusive: bool = False,
     progress: bool = True,
+    settings: dict[str, Any] | None = None,
+    fresh: bool = False,
 ) -> Report:
     """Run ``episodes`` (``runs`` times each) and report their metrics.
 
@@ -352,17 +407,29 @@ def evaluate(
             ``Client.get_executor()``, a ``ProcessPoolExecutor``, ...); a
             thread pool of ``workers`` threads when None.
         runs: repeated runs of every episode (the paper: four).
-        results_path: a JSONL file that receives each row as it finishes; when
-            it exists, rows already there without an error are kept and
-            their episodes are skipped (resume).
+        results_path: a JSONL file that receives each row as it finishes,
+            after a first line recording the settings; when it exists and its
+            settings equal this run's, rows already there without an error are
+            kept and their episodes skipped (resume); only the episodes and
+            runs asked for now are reported.
+        settings: what else defines the run (MLLM, model, agent config,
+            seeds, ...), JSON-ready; recorded in the results file with the
+            success rule and the episode ids, and compared on resume.
+        fresh: start the results file over instead of resuming.
         distance: ``"geodesic"`` (the environment's) or ``"euclidean"``
             (explicit fallback; recorded in the report).
         success_distance, require_stop, inclusive: the success rule
             (VLN-CE: 3.0 m, stop required, strict ``<``).
         progress: show a tqdm progress bar with the running SR.
 
+    A worker process that dies (out of memory, a crash in native code) makes
+    its episode an error row; the other episodes go on in a fresh pool.
+
     Raises:
-        InvalidInputError: bad arguments (no episodes, runs < 1, an unknown distance).
+        InvalidInputError: bad arguments (no episodes, runs < 1, an unknown
+            distance, a factory a process pool cannot pickle).
+        DatasetError: the results file was written with other settings (pass
+            ``fresh=True``), or is damaged before its last line.
     """
     todo_episodes = list(episodes)
     if not todo_episodes:
@@ -371,12 +438,43 @@ def evaluate(
         raise InvalidInputError(f"runs: expected a positive integer, got {runs!r}")
     if distance not in ("geodesic", "euclidean"):
         raise InvalidInputError(f"distance: expected 'geodesic' or 'euclidean', got {distance!r}")
+    recorded = {
+        **(settings or {}),
+        "episodes": sorted({str(e.episode_id) for e in todo_episodes}),
+        "runs": runs,
+        "distance": distance,
+        "success_distance": success_distance,
+        "require_stop": require_stop,
+        "inclusive": inclusive,
+    }
+    recorded = json.loads(json.dumps(recorded, default=str))  # as it will read back
+    wanted = {(str(e.episode_id), r) for r in range(runs) for e in todo_episodes}
     path = Path(results_path) if results_path is not None else None
     done: dict[tuple[str, int], EpisodeRow] = {}
     if path is not None:
-        for row in _read_rows(path):
-            if row.error is None:
+        if fresh and path.exists():
+            path.unlink()
+        previous, old_rows = _read_results(path)
+        if previous is None and old_rows:
+            raise DatasetError(
+                f"{path}: results without a settings line (an older format); pass fresh=True "
+                "(--fresh) to start over"
+            )
+        if previous is not None:
+            same = {k: previous.get(k) for k in recorded if k != "episodes"}
+            now = {k: v for k, v in recorded.items() if k != "episodes"}
+            if same != now or set(previous) - set(recorded):
+                raise DatasetError(
+                    f"{path}: written by a run with other settings ("
+                    + "; ".join(_differences(previous, recorded))[:400]
+                    + "); pass fresh=True (--fresh) to start over, or another results file"
+                )
+        for row in old_rows:
+            if row.error is None and row.key in wanted:
                 done[row.key] = row
+        if previous is None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"settings": recorded}) + "\n", encoding="utf-8")
     jobs = [
         (e, r) for r in range(runs) for e in todo_episodes if (str(e.episode_id), r) not in done
     ]
@@ -385,38 +483,67 @@ def evaluate(
     pool = (
         concurrent.futures.ThreadPoolExecutor(max_workers=workers) if executor is None else executor
     )
+    _check_picklable(pool, make_environment=make_environment, make_navigator=make_navigator)
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs) + len(done), initial=len(done), unit="episode", desc="evaluate")
     handle = path.open("a", encoding="utf-8") if path is not None else None
+
+    def record(row: EpisodeRow) -> None:
+        rows[row.key] = row
+        if handle is not None:
+            handle.write(row.model_dump_json() + "\n")
+            handle.flush()
+        if bar is not None:
+            finished = [r.success for r in rows.values() if r.success is not None]
+            sr = 100.0 * sum(finished) / len(finished) if finished else math.nan
+            bar.set_postfix(SR=f"{sr:.1f}", errors=sum(1 for r in rows.values() if r.error))
+            bar.update(1)
+
+    def submit(target: concurrent.futures.Executor, episode: Episode, run: int) -> Any:
+        return target.submit(
+            run_episode,
+            episode,
+            make_environment,
+            make_navigator,
+            run=run,
+            distance=distance,
+            success_distance=success_distance,
+            require_stop=require_stop,
+            inclusive=inclusive,
+        )
+
+    spare: concurrent.futures.Executor | None = None
     try:
-        futures = [
-            pool.submit(
-                run_episode,
-                episode,
-                make_environment,
-                make_navigator,
-                run=run,
-                distance=distance,
-                success_distance=success_distance,
-                require_stop=require_stop,
-                inclusive=inclusive,
-            )
-            for episode, run in jobs
-        ]
+        futures = {submit(pool, episode, run): (episode, run) for episode, run in jobs}
+        broken: list[tuple[Episode, int]] = []
         for future in concurrent.futures.as_completed(futures):
-            row = future.result()
-            rows[row.key] = row
-            if handle is not None:
-                handle.write(row.model_dump_json() + "\n")
-                handle.flush()
-            if bar is not None:
-                finished = [r.success for r in rows.values() if r.success is not None]
-                sr = 100.0 * sum(finished) / len(finished) if finished else math.nan
-                bar.set_postfix(SR=f"{sr:.1f}", errors=sum(1 for r in rows.values() if r.error))
-                bar.update(1)
+            try:
+                record(future.result())
+            except concurrent.futures.BrokenExecutor:
+                broken.append(futures[future])
+        # a dead worker breaks the whole pool: every unfinished job fails with it. Each is run
+        # again alone in a fresh one-worker pool; the one that kills its worker again is the
+        # culprit and becomes an error row.
+        for episode, run in broken:
+            if spare is None:
+                spare = concurrent.futures.ProcessPoolExecutor(max_workers=1)
+            try:
+                record(submit(spare, episode, run).result())
+            except concurrent.futures.BrokenExecutor as err:
+                spare.shutdown(wait=False, cancel_futures=True)
+                spare = None
+                record(
+                    EpisodeRow(
+                        episode_id=str(episode.episode_id),
+                        run=run,
+                        scene=episode.scene_id,
+                        distance=distance,
+                        error=f"the worker process running this episode died ({type(err).__name__})",
+                    )
+                )
     finally:
         if handle is not None:
             handle.close()
@@ -424,11 +551,15 @@ def evaluate(
             bar.close()
         if own:
             pool.shutdown(wait=True)
+        if spare is not None:
+            spare.shutdown(wait=True)
     order = {
         (str(e.episode_id), r): i
         for i, (e, r) in enumerate((e, r) for r in range(runs) for e in todo_episodes)
     }
-    ordered = sorted(rows.values(), key=lambda r: order.get(r.key, len(order)))
+    ordered = sorted(
+        (r for r in rows.values() if r.key in wanted), key=lambda r: order.get(r.key, len(order))
+    )
     return Report.from_rows(
         ordered,
         distance=distance,

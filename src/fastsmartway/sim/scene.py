@@ -61,6 +61,52 @@ ROOM_FURNITURE: dict[str, tuple[str, ...]] = {
 LABELS: tuple[str, ...] = ("floor", "wall", "ceiling", *FURNITURE)
 
 
+MAX_SIDE_M = 100.0
+"""The largest scene extent the simulator takes (its occupancy grid is 5 cm)."""
+MAX_BOXES = 5000
+"""The most walls and furniture a scene may hold."""
+MAX_ROOMS = 500
+MAX_JSON_CHARS = 16 * 1024 * 1024
+
+
+def _first_overlap(boxes: list[Box]) -> tuple[int, int] | None:
+    """Two boxes whose footprints overlap (area > 1e-6 m^2), or None. O(n log n).
+
+    A sweep along x: the boxes crossing the sweep line are kept sorted by y;
+    in a scene without overlaps they have disjoint y-intervals, so a new box
+    can only overlap its neighbours in that order (checked), and the first
+    overlap found is reported.
+    """
+    import bisect
+    import heapq
+
+    order = sorted(range(len(boxes)), key=lambda i: boxes[i].x0)
+    active: list[tuple[float, int]] = []  # (y0, index), sorted
+    ending: list[tuple[float, int]] = []  # heap of (x1, index)
+    for i in order:
+        box = boxes[i]
+        while ending and ending[0][0] <= box.x0 + 1e-12:
+            _, j = heapq.heappop(ending)
+            active.remove((boxes[j].y0, j))
+        position = bisect.bisect_left(active, (box.y0, i))
+        for k in (position - 1, position):
+            if 0 <= k < len(active):
+                j = active[k][1]
+                if box.overlap_area(boxes[j]) > 1e-6:
+                    return (j, i)
+        # a box overlapping a farther one also overlaps a neighbour of it: the active
+        # intervals are disjoint, so checking the two neighbours suffices
+        for k in range(position, len(active)):
+            j = active[k][1]
+            if boxes[j].y0 >= box.y1:
+                break
+            if box.overlap_area(boxes[j]) > 1e-6:
+                return (j, i)
+        active.insert(position, (box.y0, i))
+        heapq.heappush(ending, (box.x1, i))
+    return None
+
+
 class SceneError(InvalidInputError):
     """Bad scene data: overlapping walls, furniture outside its room or inside a wall, ..."""
 
@@ -79,7 +125,10 @@ class Box:
 
     def __post_init__(self) -> None:
         values = (self.x0, self.y0, self.x1, self.y1, self.z0, self.z1)
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        if not isinstance(self.label, str) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in values
+        ):
             raise SceneError(f"box {self.label!r}: expected finite coordinates, got {values}")
         if not (self.x0 < self.x1 and self.y0 < self.y1 and self.z0 < self.z1):
             raise SceneError(
@@ -110,6 +159,16 @@ class Room:
     y0: float
     x1: float
     y1: float
+
+    def __post_init__(self) -> None:
+        values = (self.x0, self.y0, self.x1, self.y1)
+        if not isinstance(self.name, str) or not isinstance(self.type, str):
+            raise SceneError(f"room {self.name!r}: expected a str name and type")
+        if not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in values
+        ):
+            raise SceneError(f"room {self.name!r}: expected finite coordinates, got {values}")
 
     def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
         return (
@@ -144,6 +203,29 @@ class Scene:
         object.__setattr__(self, "doors", tuple(tuple(d) for d in self.doors))
         if not self.rooms:
             raise SceneError("rooms: expected at least one room")
+        for name, items, kind in (
+            ("rooms", self.rooms, Room),
+            ("walls", self.walls, Box),
+            ("furniture", self.furniture, Box),
+        ):
+            for i, item in enumerate(items):
+                if not isinstance(item, kind):
+                    raise SceneError(f"{name}[{i}]: expected a {kind.__name__}, got {item!r:.60}")
+        if len(self.rooms) > MAX_ROOMS or len(self.walls) + len(self.furniture) > MAX_BOXES:
+            raise SceneError(
+                f"scene: {len(self.rooms)} rooms and {len(self.walls) + len(self.furniture)} boxes; "
+                f"the simulator takes at most {MAX_ROOMS} rooms and {MAX_BOXES} boxes"
+            )
+        x0, y0, x1, y1 = self.bounds
+        if max(x1 - x0, y1 - y0) > MAX_SIDE_M:
+            raise SceneError(
+                f"scene: {max(x1 - x0, y1 - y0):.0f} m across; the simulator's grid takes at most "
+                f"{MAX_SIDE_M:g} m"
+            )
+        if not (isinstance(self.ceiling_m, (int, float)) and 0.0 < self.ceiling_m <= 20.0):
+            raise SceneError(
+                f"ceiling_m: expected a height in (0, 20] metres, got {self.ceiling_m!r}"
+            )
         for room in self.rooms:
             if room.type not in ROOM_TYPES:
                 raise SceneError(
@@ -154,20 +236,18 @@ class Scene:
         for i, a in enumerate(self.walls):
             if a.label != "wall":
                 raise SceneError(f"walls[{i}]: expected label 'wall', got {a.label!r}")
-            for j in range(i + 1, len(self.walls)):
-                if a.overlap_area(self.walls[j]) > 1e-6:
-                    raise SceneError(f"walls[{i}] and walls[{j}] overlap")
         for i, piece in enumerate(self.furniture):
             if piece.label in ("floor", "wall", "ceiling"):
                 raise SceneError(f"furniture[{i}]: {piece.label!r} is not furniture")
             if not any(r.contains(*piece.centre) for r in self.rooms):
                 raise SceneError(f"furniture[{i}] ({piece.label}): its centre is in no room")
-            for j, wall in enumerate(self.walls):
-                if piece.overlap_area(wall) > 1e-6:
-                    raise SceneError(f"furniture[{i}] ({piece.label}) overlaps walls[{j}]")
-            for j in range(i + 1, len(self.furniture)):
-                if piece.overlap_area(self.furniture[j]) > 1e-6:
-                    raise SceneError(f"furniture[{i}] ({piece.label}) overlaps furniture[{j}]")
+        clash = _first_overlap([*self.walls, *self.furniture])
+        if clash is not None:
+            names = [f"walls[{i}]" for i in range(len(self.walls))] + [
+                f"furniture[{i}] ({f.label})" for i, f in enumerate(self.furniture)
+            ]
+            first, second = sorted(clash)
+            raise SceneError(f"{names[first]} and {names[second]} overlap")
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -213,8 +293,29 @@ class Scene:
                 ceiling_m=float(data.get("ceiling_m", WALL_HEIGHT_M)),
                 doors=tuple(tuple(d) for d in data.get("doors", ())),
             )
-        except (KeyError, TypeError) as err:
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            if isinstance(err, SceneError):
+                raise
             raise SceneError(f"scene data: {type(err).__name__}: {err}") from err
+
+    @classmethod
+    def from_json(cls, text: str) -> Scene:
+        """A scene from :meth:`to_json`'s text.
+
+        Raises:
+            SceneError: not JSON, too large, or bad scene data.
+        """
+        if not isinstance(text, str):
+            raise SceneError(f"scene JSON: expected text, got {type(text).__name__}")
+        if len(text) > MAX_JSON_CHARS:
+            raise SceneError(f"scene JSON: {len(text)} characters, over the {MAX_JSON_CHARS} limit")
+        try:
+            data = json.loads(text)
+        except (ValueError, RecursionError) as err:
+            raise SceneError(f"scene JSON: not valid JSON: {err}") from None
+        if not isinstance(data, dict):
+            raise SceneError(f"scene JSON: expected an object, got {type(data).__name__}")
+        return cls.from_dict(data)
 
 
 # ----------------------------------------------------------------------------- generation
