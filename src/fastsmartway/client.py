@@ -19,7 +19,7 @@ import random
 import re
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -81,6 +81,125 @@ def _first_message(data: Any) -> dict[str, Any] | None:
     except (KeyError, IndexError, TypeError):
         return None
     return message if isinstance(message, dict) else None
+
+
+def _usage_of(reported: Any) -> Usage | None:
+    """A server's usage block as :class:`Usage`; None when absent or malformed (the reply still
+    counts, its usage does not)."""
+    if not isinstance(reported, dict):
+        return None
+    try:
+        prompt_tokens = int(reported.get("prompt_tokens") or 0)
+        completion_tokens = int(reported.get("completion_tokens") or 0)
+        total = int(reported.get("total_tokens") or prompt_tokens + completion_tokens)
+        details = reported.get("prompt_tokens_details")
+        cached = int(details.get("cached_tokens") or 0) if isinstance(details, dict) else 0
+        return Usage(prompt_tokens, completion_tokens, total, cached)
+    except (TypeError, ValueError, InvalidInputError):
+        return None
+
+
+class _SSEStream:
+    """An open streaming response: iterate for text deltas (server-sent events)."""
+
+    def __init__(self, client: OpenAIChat, manager: Any, response: httpx.Response, deadline: float):
+        self._client = client
+        self._manager = manager
+        self._response = response
+        self._deadline = deadline
+        self._parts: list[str] = []
+        self._completion: Completion | None = None
+        self._started = False
+        self._closed = False
+
+    def __iter__(self) -> Iterator[str]:
+        if self._started:
+            raise MLLMError("a reply stream can be iterated once")
+        self._started = True
+        client = self._client
+        finish: Any = None
+        model: Any = None
+        usage: Usage | None = None
+        done = False
+        size = 0
+        try:
+            for line in self._response.iter_lines():
+                if time.monotonic() > self._deadline:
+                    raise MLLMTimeoutError(
+                        f"the stream from {client.url} took longer than timeout_s="
+                        f"{client.timeout_s:g} s"
+                    )
+                size += len(line)
+                if size > client.max_response_bytes:
+                    raise BadResponseError(
+                        f"the stream from {client.url} is over max_response_bytes="
+                        f"{client.max_response_bytes}; read no further"
+                    )
+                if not line.startswith("data:"):
+                    continue  # comments, event names, keep-alives
+                data = line[5:].strip()
+                if data == "[DONE]":
+                    done = True
+                    break
+                chunk = _loads_or_none(data)
+                if not isinstance(chunk, dict):
+                    raise BadResponseError(f"a stream event is not JSON: {client._excerpt(data)!r}")
+                if "error" in chunk:
+                    detail = chunk["error"]
+                    message = detail.get("message") if isinstance(detail, dict) else detail
+                    raise ServerError(
+                        f"the stream from {client.url} sent an error: {client._excerpt(str(message))}"
+                    )
+                model = chunk.get("model") or model
+                usage = _usage_of(chunk.get("usage")) or usage
+                choices = chunk.get("choices")
+                if isinstance(choices, list) and choices and isinstance(choices[0], dict):
+                    choice = choices[0]
+                    finish = choice.get("finish_reason") or finish
+                    delta = choice.get("delta")
+                    text = delta.get("content") if isinstance(delta, dict) else None
+                    if isinstance(text, str) and text:
+                        self._parts.append(text)
+                        yield text
+        except httpx.TimeoutException as err:
+            raise MLLMTimeoutError(
+                f"the stream from {client.url} stalled after {len(''.join(self._parts))} "
+                f"characters ({type(err).__name__})"
+            ) from None
+        except httpx.TransportError as err:
+            raise MLLMConnectionError(
+                f"the stream from {client.url} was cut off after "
+                f"{len(''.join(self._parts))} characters ({type(err).__name__})"
+            ) from None
+        finally:
+            self.close()
+        if not done and finish is None:
+            raise MLLMConnectionError(
+                f"the stream from {client.url} ended without finishing, after "
+                f"{len(''.join(self._parts))} characters"
+            )
+        text = "".join(self._parts)
+        if finish == "length":
+            raise BadResponseError(
+                f"the reply was cut off at max_tokens={client.max_tokens} (finish_reason 'length')"
+            )
+        if finish == "content_filter":
+            raise BadResponseError("the reply was withheld by the server's content filter")
+        if not text.strip():
+            raise BadResponseError(f"the stream carried no text (finish_reason={finish!r})")
+        self._completion = client._finished(client._redact_key(text), model, usage, finish)
+
+    @property
+    def completion(self) -> Completion:
+        """The whole reply, once the iteration has ended."""
+        if self._completion is None:
+            raise MLLMError("the stream has not finished: iterate it to the end first")
+        return self._completion
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._manager.__exit__(None, None, None)
 
 
 class _DeadlineError(Exception):
@@ -197,6 +316,8 @@ class OpenAIChat:
             client makes and owns one.
         sleep: the function that waits between retries (tests inject a fake).
         rng: the random source of the jitter.
+        stream: read every reply as server-sent events (``complete`` then
+            consumes the stream); :meth:`stream` is there either way.
 
     Raises:
         InvalidInputError: on a bad setting.
@@ -225,6 +346,7 @@ class OpenAIChat:
         http_client: httpx.Client | None = None,
         sleep: Callable[[float], None] = time.sleep,
         rng: random.Random | None = None,
+        stream: bool = False,
     ) -> None:
         if not isinstance(model, str) or not model.strip():
             raise InvalidInputError(f"model: expected a model (or deployment) name, got {model!r}")
@@ -298,6 +420,7 @@ class OpenAIChat:
         self._http = httpx.Client(timeout=self._timeout) if http_client is None else http_client
         self._sleep = sleep
         self._rng = rng if rng is not None else random.Random()
+        self.streaming = bool(stream)
         self._lock = threading.Lock()
         self._usage = Usage()
         self._requests = 0
@@ -464,15 +587,29 @@ class OpenAIChat:
             RetriesExhaustedError: every attempt hit a retryable error
                 (timeout, connection, 408, 409, 429, 5xx).
         """
+        if self.streaming:
+            reply = self.stream(prompt, response_schema=response_schema)
+            for _ in reply:
+                pass
+            return reply.completion
         body = self.request_body(prompt, response_schema)
         params = {"api-version": self.api_version} if self.azure else None
+        completion: Completion = self._with_retries(lambda: self._post(body, params))
+        return completion
+
+    def _with_retries(self, send: Callable[[], tuple[httpx.Response, Any]]) -> Any:
+        """Call ``send`` (one request) until it succeeds, retrying what the policy retries.
+
+        ``send`` returns the response and its payload: the body text, or an
+        open stream for a successful streaming request.
+        """
         attempts = self.retry.max_retries + 1
         last: MLLMError | None = None
         for attempt in range(1, attempts + 1):
             with self._lock:
                 self._requests += 1
             try:
-                response, raw = self._post(body, params)
+                response, payload = send()
             except _DeadlineError:
                 last = MLLMTimeoutError(
                     f"the response from {self.url} took longer than timeout_s={self.timeout_s:g} s"
@@ -491,8 +628,8 @@ class OpenAIChat:
             else:
                 status = response.status_code
                 if status < 400:
-                    return self._completion(raw)
-                error = self._status_error(response, raw)
+                    return payload if isinstance(payload, _SSEStream) else self._completion(payload)
+                error = self._status_error(response, payload)
                 if not isinstance(error, (RateLimitError, ServerError)):
                     raise error
                 last = error
@@ -598,23 +735,52 @@ class OpenAIChat:
                 f"finish_reason={finish!r})"
             )
         content = self._redact_key(content)  # a server that echoes the key never leaks it
-        usage = None
-        reported = data.get("usage")
-        if isinstance(reported, dict):
-            try:
-                prompt_tokens = int(reported.get("prompt_tokens") or 0)
-                completion_tokens = int(reported.get("completion_tokens") or 0)
-                total = int(reported.get("total_tokens") or prompt_tokens + completion_tokens)
-                usage = Usage(prompt_tokens, completion_tokens, total)
-            except (TypeError, ValueError, InvalidInputError):
-                usage = None  # a malformed usage block: the reply still counts, its usage not
+        return self._finished(content, data.get("model"), _usage_of(data.get("usage")), finish)
+
+    def _finished(self, content: str, model: Any, usage: Usage | None, finish: Any) -> Completion:
         with self._lock:
             self._completions += 1
             if usage is not None:
                 self._usage = self._usage + usage
         return Completion(
-            content,
-            str(data.get("model") or self.model),
-            usage,
-            finish if isinstance(finish, str) else None,
+            content, str(model or self.model), usage, finish if isinstance(finish, str) else None
         )
+
+    # -- streaming -----------------------------------------------------------------------
+
+    def stream(
+        self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
+    ) -> _SSEStream:
+        """Send ``prompt`` with ``stream: true`` and return the reply as it arrives.
+
+        Iterate the returned stream for text deltas; afterwards its
+        ``completion`` holds the whole reply, with usage from the final chunk
+        (``stream_options.include_usage`` is asked for). Errors until the
+        response's status arrives are retried as in :meth:`complete`; errors
+        while streaming are raised from the iteration and never retried.
+
+        Raises:
+            AuthenticationError, RequestRejectedError, RetriesExhaustedError: as
+                :meth:`complete`, before any delta.
+        """
+        body = self.request_body(prompt, response_schema)
+        body["stream"] = True
+        body["stream_options"] = {"include_usage": True}
+        params = {"api-version": self.api_version} if self.azure else None
+        opened: _SSEStream = self._with_retries(lambda: self._open_stream(body, params))
+        return opened
+
+    def _open_stream(self, body: dict[str, Any], params: dict[str, str] | None) -> Any:
+        deadline = time.monotonic() + self.timeout_s
+        manager = self._http.stream(
+            "POST", self.url, json=body, headers=self._headers(), params=params,
+            timeout=self._timeout,
+        )  # fmt: skip
+        response = manager.__enter__()
+        if response.status_code >= 400:
+            try:
+                raw = response.read()[: self.max_response_bytes].decode("utf-8", "replace")
+            finally:
+                manager.__exit__(None, None, None)
+            return response, raw
+        return response, _SSEStream(self, manager, response, deadline)

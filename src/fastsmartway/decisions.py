@@ -32,6 +32,7 @@ __all__ = [
     "MAX_SAFE_DISTANCE_M",
     "DisambiguationDecision",
     "InitialDecision",
+    "ReplyReader",
     "StepDecision",
     "Subgoal",
     "SubgoalStatus",
@@ -570,3 +571,173 @@ def reply_keys(phase: str, *, fpbr: bool = True, disambiguation: bool = True) ->
         keys.append("Updated History")
         return tuple(keys)
     raise InvalidInputError(f"phase: expected 'initial', 'step' or 'disambiguation', got {phase!r}")
+
+
+# ----------------------------------------------------------------------------- streaming
+
+_HISTORY_KEYS = ("Updated History", "Trajectory Summary", "Instruction Progress")
+_PLACEHOLDER_PROGRESS = [{"Subgoal": "(not yet received)", "Status": "Not Started"}]
+
+
+class ReplyReader:
+    """Reads a decision reply as it streams, reporting each top-level key once its value is whole.
+
+    ``feed(delta)`` takes the next piece of text and returns the ``(key,
+    value)`` pairs completed by it (never a partial value). :meth:`action`
+    gives the decision as soon as every key before the history keys has
+    arrived (for a step: Thought, Prediction, Selected Image, Action Option,
+    Degree, Safe Distance, Confuse), validated exactly as the full parser
+    would, with a placeholder history. :meth:`finish` parses the whole text
+    with the phase's parser, so duplicate keys, trailing garbage and every
+    other problem are judged at the end as they always are.
+
+    Args:
+        phase: ``"initial"``, ``"step"`` or ``"disambiguation"``.
+        options, fpbr, disambiguation, n_images: what was offered, as for
+            :func:`parse_step` / :func:`parse_initial`.
+
+    Raises:
+        InvalidInputError: an unknown phase or bad options.
+    """
+
+    def __init__(
+        self,
+        phase: str,
+        *,
+        options: str = OPTIONS,
+        fpbr: bool = True,
+        disambiguation: bool = True,
+        n_images: int | None = None,
+    ) -> None:
+        self.phase = phase
+        self.keys = reply_keys(phase, fpbr=fpbr, disambiguation=disambiguation)
+        self.action_keys = tuple(k for k in self.keys if k not in _HISTORY_KEYS)
+        self._options = _check_options(options)
+        self._fpbr, self._disambiguation = bool(fpbr), bool(disambiguation)
+        self._n_images = _check_n_images(
+            n_images if n_images is not None else (3 if phase == "step" else 12)
+        )
+        self.values: dict[str, Any] = {}
+        self._text: list[str] = []
+        self._buffer = ""
+        self._pos = 0
+        self._state = "prose"  # prose, key, colon, value, comma, done
+        self._depth = 0
+        self._in_string = False
+        self._escaped = False
+        self._mark = 0
+        self._key: str | None = None
+
+    @property
+    def text(self) -> str:
+        """Everything fed so far."""
+        return self._buffer
+
+    def feed(self, delta: str) -> list[tuple[str, Any]]:
+        """Take the next piece of the reply; the top-level pairs it completed, in order."""
+        self._buffer += delta
+        completed: list[tuple[str, Any]] = []
+        buffer = self._buffer
+        while self._pos < len(buffer):
+            char = buffer[self._pos]
+            state = self._state
+            if state == "prose":
+                if char == "{":
+                    self._state = "key"
+            elif state == "key":
+                if self._in_string:
+                    self._string_char(char)
+                    if not self._in_string:
+                        self._key = _loads_or_none(buffer[self._mark : self._pos + 1])
+                        self._state = "colon"
+                elif char == '"':
+                    self._in_string = True
+                    self._mark = self._pos
+                elif char == "}":
+                    self._state = "done"
+            elif state == "colon":
+                if char == ":":
+                    self._state = "value"
+                    self._mark = self._pos + 1
+                    self._depth = 0
+            elif state == "value":
+                if self._in_string:
+                    self._string_char(char)
+                elif char == '"':
+                    self._in_string = True
+                elif char in "{[":
+                    self._depth += 1
+                elif char in "}]" and self._depth > 0:
+                    self._depth -= 1
+                elif char in ",}" and self._depth == 0:
+                    raw = buffer[self._mark : self._pos].strip()
+                    if isinstance(self._key, str) and raw:
+                        value = _loads_or_none(raw)
+                        if value is not None or raw == "null":
+                            self.values.setdefault(self._key, value)
+                            completed.append((self._key, value))
+                    self._state = "key" if char == "," else "done"
+            self._pos += 1
+        return completed
+
+    def _string_char(self, char: str) -> None:
+        if self._escaped:
+            self._escaped = False
+        elif char == "\\":
+            self._escaped = True
+        elif char == '"':
+            self._in_string = False
+
+    @property
+    def action_complete(self) -> bool:
+        """Every key before the history keys has arrived."""
+        return all(key in self.values for key in self.action_keys)
+
+    def action(self) -> InitialDecision | StepDecision | DisambiguationDecision | None:
+        """The decision from the action keys, with a placeholder history; None until they are all
+        in.
+
+        Raises:
+            DecisionParseError: the action keys do not make a valid decision (the
+                same problems the full parser would report about them).
+        """
+        if not self.action_complete:
+            return None
+        data = {key: self.values[key] for key in self.action_keys}
+        if self.phase == "initial":
+            data.update(
+                {
+                    "Trajectory Summary": "(not yet received)",
+                    "Instruction Progress": _PLACEHOLDER_PROGRESS,
+                }
+            )
+        else:
+            data["Updated History"] = {
+                "Trajectory Summary": "(not yet received)",
+                "Instruction Progress": _PLACEHOLDER_PROGRESS,
+            }
+        return self._parse(json.dumps(data))
+
+    def finish(self) -> InitialDecision | StepDecision | DisambiguationDecision:
+        """The whole reply, parsed by the phase's own parser.
+
+        Raises:
+            DecisionParseError: as the full parser.
+        """
+        return self._parse(self._buffer)
+
+    def _parse(self, text: str) -> InitialDecision | StepDecision | DisambiguationDecision:
+        if self.phase == "initial":
+            return parse_initial(text, n_images=self._n_images)
+        if self.phase == "disambiguation":
+            return parse_disambiguation(text, n_images=self._n_images)
+        return parse_step(
+            text, options=self._options, fpbr=self._fpbr, disambiguation=self._disambiguation
+        )
+
+
+def _loads_or_none(raw: str) -> Any:
+    try:
+        return json.loads(raw)
+    except (ValueError, RecursionError):
+        return None

@@ -25,6 +25,8 @@ from .camera import View, wrap_deg
 from .chat import Prompt
 from .clearance import ObstacleScan, merge_scans, remember_obstacles, scan_obstacles
 from .decisions import (
+    ReplyReader,
+    UpdatedHistory,
     disambiguation_schema,
     initial_schema,
     parse_disambiguation,
@@ -51,10 +53,18 @@ from .protocols import (
     Robot,
     Sensor,
     Stop,
+    StreamingMLLM,
     Tagger,
     Usage,
 )
-from .records import EpisodeResult, StageTimings, StepRecord, TraceWriter, sum_usage
+from .records import (
+    EpisodeResult,
+    StageTimings,
+    StepRecord,
+    StreamTimings,
+    TraceWriter,
+    sum_usage,
+)
 from .render import (
     DisambiguationContext,
     InitialContext,
@@ -160,6 +170,18 @@ class _EpisodeEndedError(Exception):
     """Internal: a sensor or robot failure that ends the episode."""
 
 
+@dataclass(frozen=True, slots=True)
+class _EarlyStep:
+    """What streaming a reply did: ``acted`` (the motion started on the action keys, ``state``
+    is the next state); else the whole ``completion`` or the stream's ``error``."""
+
+    acted: bool
+    state: State
+    motion: MotionResult | None
+    completion: Completion | None
+    error: BaseException | None
+
+
 def _complete_within(
     mllm: MLLM, prompt: Prompt, schema: dict[str, Any] | None, deadline_s: float | None
 ) -> Any:
@@ -209,6 +231,10 @@ class Navigator:
             (``episode-<n>-<pid>-<random>.jsonl``), or use ``reset(..., trace_path=...)``.
         decision_timeout_s: when given, a decision whose MLLM calls (re-asks
             included) take longer fails, with no motion.
+        early_action: with a :class:`~fastsmartway.StreamingMLLM` (an
+            ``OpenAIChat(..., stream=True)``), stream the reply and start the
+            motion as soon as its action keys are whole (``docs/latency.md``);
+            False always waits for the whole reply.
     """
 
     def __init__(
@@ -222,6 +248,7 @@ class Navigator:
         library: PromptLibrary | None = None,
         trace_dir: str | os.PathLike[str] | None = None,
         decision_timeout_s: float | None = None,
+        early_action: bool = True,
     ) -> None:
         for name, value, method in (
             ("mllm", mllm, "complete"),
@@ -251,6 +278,14 @@ class Navigator:
                 "decision_timeout_s", decision_timeout_s, "seconds"
             )
         self.decision_timeout_s = decision_timeout_s
+        self.early_action = _checks.boolean("early_action", early_action)
+        # an MLLM streams when it has stream() and does not say otherwise (OpenAIChat streams
+        # when made with stream=True)
+        self._streams = (
+            self.early_action
+            and isinstance(mllm, StreamingMLLM)
+            and getattr(mllm, "streaming", True) is not False
+        )
         self._instruction: str | None = None
         self._state: State = agent.initial_state()
         self._records: list[StepRecord] = []
@@ -419,22 +454,43 @@ class Navigator:
             fields["prompt_chars"] = prompt.char_count
             fields["prompt_images"] = prompt.image_count
             schema = spec.schema(self.config, len(views)) if self.config.structured_output else None
-            outcome = self._ask(
-                prompt, schema, spec.parser(self.config, len(views)), timings, fields
-            )
-            if isinstance(outcome, Failure):
-                fields["failure"] = f"{outcome.kind}: {outcome.message}"
-            else:
-                fields["decision"] = outcome
             # the clamp sees the current views and the obstacles of the last few observations
             clamp_scan = merge_scans(obstacles, *self._memory)
-            step = agent.transition(state, description, outcome, self.config, clamp_scan)
-            notes.extend(step.notes)
-            fields["clamps"] = list(step.clamps)
-            fields["command"] = step.command
-            self._state = step.state
-            motion = self._act(step, timings, fields, notes)
-            self._remember(obstacles, motion)
+            parse = spec.parser(self.config, len(views))
+            early: _EarlyStep | None = None
+            if self._streams and prompt.phase:
+                early = self._stream_and_act(
+                    prompt,
+                    schema,
+                    state,
+                    description,
+                    clamp_scan,
+                    len(views),
+                    timings,
+                    fields,
+                    notes,
+                )
+            if early is not None and early.acted:
+                self._state = early.state
+                self._remember(obstacles, early.motion)
+            else:
+                if early is not None and early.error is not None:
+                    # the stream failed before the action was known: a failed step, no motion
+                    outcome: Decision | Failure = Failure("mllm", _error_text(early.error))
+                else:
+                    first = None if early is None else early.completion
+                    outcome = self._ask(prompt, schema, parse, timings, fields, first=first)
+                if isinstance(outcome, Failure):
+                    fields["failure"] = f"{outcome.kind}: {outcome.message}"
+                else:
+                    fields["decision"] = outcome
+                step = agent.transition(state, description, outcome, self.config, clamp_scan)
+                notes.extend(step.notes)
+                fields["clamps"] = list(step.clamps)
+                fields["command"] = step.command
+                self._state = step.state
+                motion = self._act(step, timings, fields, notes)
+                self._remember(obstacles, motion)
         except _EpisodeEndedError as end:
             reason = str(end)
             notes.append(reason)
@@ -523,6 +579,138 @@ class Navigator:
         finally:
             timings["tagging"] = self.clock() - t
 
+    def _stream_and_act(
+        self,
+        prompt: Prompt,
+        schema: dict[str, Any] | None,
+        state: State,
+        description: SpatialDescription,
+        clamp_scan: ObstacleScan,
+        n_images: int,
+        timings: dict[str, float],
+        fields: dict[str, Any],
+        notes: list[str],
+    ) -> _EarlyStep:
+        """Stream the reply; act as soon as its action keys are whole and valid, finishing the
+        stream while the robot moves (``docs/latency.md``).
+
+        Returns what happened: ``acted`` with the new state when the motion was started on
+        the early keys; otherwise the whole completion (or None after a stream error before
+        acting), for the ordinary parse and re-ask path.
+        """
+        config = self.config
+        phase = "disambiguation" if prompt.phase == "disambiguation" else str(prompt.phase)
+        reader = ReplyReader(
+            phase,
+            options=config.options,
+            fpbr=config.fpbr,
+            disambiguation=config.disambiguation,
+            n_images=n_images,
+        )
+        stream_timings: dict[str, float | None] = {"first_token_s": None, "action_s": None}
+        start = self.clock()
+        worker: threading.Thread | None = None
+        motion_box: dict[str, Any] = {}
+        step: Transition | None = None
+        early_failed = False
+        error: BaseException | None = None
+        stream: Any = None
+        try:
+            stream = self.mllm.stream(prompt, response_schema=schema)  # type: ignore[attr-defined]
+            for delta in stream:
+                if stream_timings["first_token_s"] is None:
+                    stream_timings["first_token_s"] = self.clock() - start
+                if step is not None or early_failed or not isinstance(delta, str):
+                    reader.feed(delta if isinstance(delta, str) else "")
+                    continue
+                reader.feed(delta)
+                if not reader.action_complete:
+                    continue
+                try:
+                    decision = reader.action()
+                except DecisionParseError:
+                    early_failed = True  # judged with the whole reply, as usual
+                    continue
+                assert decision is not None
+                stream_timings["action_s"] = self.clock() - start
+                step = agent.transition(state, description, decision, config, clamp_scan)
+                notes.extend(step.notes)
+                fields["clamps"] = list(step.clamps)
+                fields["command"] = step.command
+                worker = threading.Thread(
+                    target=self._act_into, args=(step, timings, fields, notes, motion_box),
+                    name="fastsmartway-motion", daemon=True,
+                )  # fmt: skip
+                worker.start()
+        except Exception as err:  # a stream error: typed, recorded below
+            error = err
+        finally:
+            timings["inference"] += self.clock() - start
+            if worker is not None:
+                worker.join()
+        fields["stream"] = StreamTimings(
+            first_token_s=stream_timings["first_token_s"],
+            action_s=stream_timings["action_s"],
+            complete_s=self.clock() - start,
+        )
+        if "error" in motion_box:
+            raise motion_box["error"]
+        completion = None
+        if error is None and stream is not None:
+            completion = stream.completion
+        if step is None:
+            if error is not None:
+                fields.setdefault("replies", []).append(reader.text)
+                return _EarlyStep(
+                    False,
+                    state,
+                    None,
+                    Completion(reader.text or " ", "", None) if reader.text else None,
+                    error,
+                )
+            return _EarlyStep(False, state, None, completion, None)
+        # acted on the action keys: the rest only carries the history
+        fields["replies"] = [reader.text]
+        fields["problems"] = []
+        fields["usage"] = None if completion is None else completion.usage
+        if completion is not None:
+            fields["model"] = completion.model or None
+        try:
+            if error is not None:
+                raise error
+            final = reader.finish()
+        except Exception as err:
+            problem = err.problems if isinstance(err, DecisionParseError) else [_error_text(err)]
+            fields["problems"] = [list(problem)]
+            notes.append(
+                "acted on the reply's action keys, but its remainder is unusable "
+                f"({'; '.join(problem)[:300]}): the motion stands, the history carries over unchanged"
+            )
+            new_state = dataclasses.replace(step.state, history=state.history)
+        else:
+            fields["decision"] = final
+            history = getattr(final, "updated_history", None)
+            if history is None:
+                history = UpdatedHistory(
+                    trajectory_summary=final.trajectory_summary,  # type: ignore[union-attr]
+                    instruction_progress=final.instruction_progress,  # type: ignore[union-attr]
+                )
+            new_state = dataclasses.replace(step.state, history=history)
+        return _EarlyStep(True, new_state, motion_box.get("motion"), completion, None)
+
+    def _act_into(
+        self,
+        step: Transition,
+        timings: dict[str, float],
+        fields: dict[str, Any],
+        notes: list[str],
+        box: dict[str, Any],
+    ) -> None:
+        try:
+            box["motion"] = self._act(step, timings, fields, notes)
+        except BaseException as err:  # handed to the step's thread, which records it
+            box["error"] = err
+
     def _ask(
         self,
         prompt: Prompt,
@@ -530,6 +718,7 @@ class Navigator:
         parse: Parse,
         timings: dict[str, float],
         fields: dict[str, Any],
+        first: Completion | None = None,
     ) -> Decision | Failure:
         replies: list[str] = []
         problems: list[list[str]] = []
@@ -545,7 +734,10 @@ class Navigator:
             remaining = None if deadline is None else max(0.0, deadline - self.clock())
             t = self.clock()
             try:
-                completion = _complete_within(self.mllm, current, schema, remaining)
+                if first is not None:
+                    completion, first = first, None  # the streamed reply, already whole
+                else:
+                    completion = _complete_within(self.mllm, current, schema, remaining)
             except Exception as err:  # recorded as a failed step, never swallowed
                 outcome = Failure("mllm", _error_text(err))
                 break

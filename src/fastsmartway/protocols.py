@@ -8,7 +8,7 @@ contract checks an adapter can run against itself.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -24,6 +24,7 @@ __all__ = [
     "MLLM",
     "Command",
     "Completion",
+    "CompletionStream",
     "MotionResult",
     "Move",
     "NoTagger",
@@ -32,6 +33,7 @@ __all__ = [
     "Robot",
     "Sensor",
     "Stop",
+    "StreamingMLLM",
     "Tagger",
     "Usage",
 ]
@@ -41,14 +43,20 @@ Image = npt.NDArray[np.uint8] | bytes
 
 @dataclass(frozen=True, slots=True)
 class Usage:
-    """Token counts of one completion, as the server reported them."""
+    """Token counts of one completion, as the server reported them.
+
+    ``cached_tokens`` is the part of ``prompt_tokens`` the server served from
+    its prompt cache (OpenAI's and vLLM's ``prompt_tokens_details.cached_tokens``;
+    0 when not reported).
+    """
 
     prompt_tokens: int = 0
     completion_tokens: int = 0
     total_tokens: int = 0
+    cached_tokens: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("prompt_tokens", "completion_tokens", "total_tokens"):
+        for name in ("prompt_tokens", "completion_tokens", "total_tokens", "cached_tokens"):
             object.__setattr__(self, name, integer(f"Usage.{name}", getattr(self, name)))
 
     def __add__(self, other: Usage) -> Usage:
@@ -56,6 +64,7 @@ class Usage:
             self.prompt_tokens + other.prompt_tokens,
             self.completion_tokens + other.completion_tokens,
             self.total_tokens + other.total_tokens,
+            self.cached_tokens + other.cached_tokens,
         )
 
 
@@ -101,6 +110,37 @@ class MLLM(Protocol):
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
     ) -> Completion: ...
+
+
+class CompletionStream(Protocol):
+    """A reply arriving in pieces: iterate it for the text deltas, in order; once the
+    iteration ends, :attr:`completion` holds the whole reply (text, model, usage from the
+    server's final chunk where it sends one, finish reason). ``close()`` abandons it."""
+
+    def __iter__(self) -> Iterator[str]: ...
+
+    @property
+    def completion(self) -> Completion: ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class StreamingMLLM(Protocol):
+    """Optional for an :class:`MLLM`: the reply as a stream of text deltas.
+
+    ``stream(prompt, response_schema=...)`` sends the request like ``complete``
+    and returns a :class:`CompletionStream`. Errors before the first delta are
+    raised by ``stream()`` (and retried as ``complete`` would); errors after it
+    are raised while iterating, typed (:class:`~fastsmartway.MLLMError`), and
+    not retried: the caller may already have acted on the first part. The
+    navigator acts on a step as soon as its action keys are complete
+    (``docs/latency.md``).
+    """
+
+    def stream(
+        self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
+    ) -> CompletionStream: ...
 
 
 @runtime_checkable

@@ -37,6 +37,7 @@ __all__ = [
     "EpisodeResult",
     "StageTimings",
     "StepRecord",
+    "StreamTimings",
     "Trace",
     "TraceWriter",
     "read_trace",
@@ -103,6 +104,16 @@ class StageTimings(_Record):
     total: float = 0.0
 
 
+class StreamTimings(_Record):
+    """Seconds from sending a streamed request: to its first text (``first_token_s``), to the
+    start of the motion on the reply's action keys (``action_s``; None when the step waited for
+    the whole reply), and to the reply's end (``complete_s``)."""
+
+    first_token_s: float | None = None
+    action_s: float | None = None
+    complete_s: float = 0.0
+
+
 _DECISION_TYPES: dict[str, type[BaseModel]] = {
     "initial": InitialDecision,
     "step": StepDecision,
@@ -133,6 +144,8 @@ class StepRecord(_Record):
         model: the model that answered.
         usage: tokens over all attempts; None where the server reported none.
         timings: seconds per stage.
+        stream: time to first token, to action and to the end of a streamed
+            reply (None when the reply was not streamed).
         done_reason: set on the step that ended the episode.
     """
 
@@ -155,6 +168,7 @@ class StepRecord(_Record):
     model: str | None = None
     usage: Usage | None = None
     timings: StageTimings = Field(default_factory=StageTimings)
+    stream: StreamTimings | None = None
     done_reason: str | None = None
 
     @field_validator("decision", mode="plain")
@@ -180,7 +194,7 @@ class StepRecord(_Record):
 
     def comparable(self) -> dict[str, Any]:
         """The record without its timings: what a replay must reproduce exactly."""
-        return self.model_dump(mode="json", exclude={"timings"})
+        return self.model_dump(mode="json", exclude={"timings", "stream"})
 
 
 def sum_usage(usages: list[Usage | None]) -> Usage | None:
