@@ -76,6 +76,28 @@ class FakeServer:
                 if kind == "sleep":
                     time.sleep(action[1])
                     return self.act(action[2])
+                if kind == "sse":  # ("sse", [event data strings], seconds between, cut_after)
+                    events, interval = action[1], action[2]
+                    cut = action[3] if len(action) > 3 else None
+                    self.send_response(200)
+                    self.send_header("Content-Type", "text/event-stream")
+                    self.send_header("Connection", "close")
+                    self.end_headers()
+                    self.close_connection = True
+                    try:
+                        for i, data in enumerate(events):
+                            if cut is not None and i == cut:
+                                self.connection.setsockopt(
+                                    socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
+                                )
+                                self.connection.close()
+                                return None
+                            self.wfile.write(f"data: {data}\n\n".encode())
+                            self.wfile.flush()
+                            time.sleep(interval)
+                    except OSError:
+                        pass
+                    return None
                 if kind == "trickle":  # ("trickle", seconds between bytes, body bytes)
                     data = action[2]
                     self.send_response(200)
@@ -135,3 +157,29 @@ class FakeServer:
         self.httpd.shutdown()
         self.httpd.server_close()
         self.thread.join(timeout=5)
+
+
+def sse_events(text, *, pieces=8, usage=(100, 20, 120), cached=0, model="fake-model", done=True):
+    """The server-sent events of a streamed completion of ``text``, in ``pieces`` deltas."""
+    step = max(1, len(text) // pieces)
+    chunks = [text[i : i + step] for i in range(0, len(text), step)]
+    events = [
+        json.dumps({"model": model, "choices": [{"index": 0, "delta": {"role": "assistant"}}]})
+    ]
+    for chunk in chunks:
+        events.append(
+            json.dumps({"model": model, "choices": [{"index": 0, "delta": {"content": chunk}}]})
+        )
+    events.append(
+        json.dumps(
+            {"model": model, "choices": [{"index": 0, "delta": {}, "finish_reason": "stop"}]}
+        )
+    )
+    if usage is not None:
+        details = {"cached_tokens": cached}
+        events.append(json.dumps({"model": model, "choices": [], "usage": {
+            "prompt_tokens": usage[0], "completion_tokens": usage[1], "total_tokens": usage[2],
+            "prompt_tokens_details": details}}))  # fmt: skip
+    if done:
+        events.append("[DONE]")
+    return events

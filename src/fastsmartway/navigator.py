@@ -645,13 +645,14 @@ class Navigator:
         except Exception as err:  # a stream error: typed, recorded below
             error = err
         finally:
-            timings["inference"] += self.clock() - start
+            ended = self.clock()  # the reply's end, before waiting for the motion
+            timings["inference"] += ended - start
             if worker is not None:
                 worker.join()
         fields["stream"] = StreamTimings(
             first_token_s=stream_timings["first_token_s"],
             action_s=stream_timings["action_s"],
-            complete_s=self.clock() - start,
+            complete_s=ended - start,
         )
         if "error" in motion_box:
             raise motion_box["error"]
