@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import replies
-from fake_server import FakeServer, sse_events
+from fake_server import FakeServer, completion, sse_events
 from fastsmartway import (
     AgentConfig,
     BadResponseError,
@@ -384,3 +384,96 @@ def test_the_motion_overlaps_the_rest_of_the_stream():
     assert record.stream.action_s < stream_s
     # one after the other it would take the stream plus the 0.25 s motion
     assert took < stream_s + 0.25 - 0.05
+
+
+# -- a cacheable prompt prefix, a leaner reply -------------------------------------------------
+
+
+def _text_prefix(prompt):
+    """The text before the first image: what a server's prefix cache can reuse."""
+    text = ""
+    for message in prompt.messages:
+        for part in message.parts:
+            if not isinstance(part, TextPart):
+                return text
+            text += part.text
+    return text
+
+
+def test_cache_friendly_order_shares_the_fixed_blocks_across_steps():
+    """order='cache_friendly': two steps of an episode share every fixed block before 'Step N.'."""
+    import prompt_fixtures as fx
+    from fastsmartway import PromptLibrary
+
+    library = PromptLibrary(order="cache_friendly")
+    a = library.render_step(fx.step_context(**fx.ABLATIONS["both"]))
+    later = fx.step_context(**fx.ABLATIONS["both"])
+    import dataclasses
+
+    b = library.render_step(dataclasses.replace(later, step_index=7, previous_thought="Other."))
+    pa, pb = _text_prefix(a), _text_prefix(b)
+    shared = 0
+    while shared < min(len(pa), len(pb)) and pa[shared] == pb[shared]:
+        shared += 1
+    common = pa[:shared]
+    assert "Action options:" in common
+    assert "Decide as follows:" in common
+    assert "Step 3" not in common  # everything that changes per step comes after the shared part
+    assert len(common) > len(pa) * 0.5
+    paper = PromptLibrary().render_step(fx.step_context(**fx.ABLATIONS["both"]))
+    whole = "".join(m.text for m in paper.messages)
+    assert whole.index("Step 3.") < whole.index("Action options:")  # the paper's order stays default
+    assert "Action options:" not in _text_prefix(paper)
+    assert sorted(m.text for m in paper.messages) != sorted(m.text for m in a.messages)
+    assert a.phase == paper.phase == "step"
+
+
+def test_lean_profile_prompts_parses_and_merges():
+    """profile='lean': the prompt asks for changed subgoals only; an empty list parses; the agent
+    merges the changes into the carried progress."""
+    import dataclasses
+
+    import prompt_fixtures as fx
+    from fastsmartway import PromptLibrary, Subgoal, UpdatedHistory
+    from fastsmartway.agent import merge_progress
+
+    lean = PromptLibrary().render_step(
+        dataclasses.replace(fx.step_context(**fx.ABLATIONS["both"]), profile="lean")
+    )
+    text = "".join(m.text for m in lean.messages)
+    assert "only the subgoals whose status changed" in text
+    reply = json.loads(replies.step("A", 2, 1.0))
+    reply["Updated History"]["Instruction Progress"] = []
+    with pytest.raises(DecisionParseError, match="at least one subgoal"):
+        parse_step(json.dumps(reply))
+    assert parse_step(json.dumps(reply), lean=True).updated_history.instruction_progress == ()
+    before = UpdatedHistory(
+        trajectory_summary="s",
+        instruction_progress=(Subgoal(subgoal="Go past the pool", status="In Progress"),
+                              Subgoal(subgoal="Stop at the bar", status="Not Started")),
+    )  # fmt: skip
+    change = UpdatedHistory(
+        trajectory_summary="t",
+        instruction_progress=(Subgoal(subgoal="go past the pool", status="Completed"),),
+    )
+    merged = merge_progress(before, change)
+    assert [(g.subgoal, g.status) for g in merged.instruction_progress] == [
+        ("go past the pool", "Completed"),
+        ("Stop at the bar", "Not Started"),
+    ]
+    assert merged.trajectory_summary == "t"
+
+
+def test_cached_tokens_reach_the_step_record():
+    """prompt_tokens_details.cached_tokens flows from the server into StepRecord.usage."""
+    body = completion(replies.initial(1))
+    body["usage"]["prompt_tokens_details"] = {"cached_tokens": 1024}
+    with (
+        FakeServer(
+            [("json", 200, body, {}), ("json", 200, completion(replies.step("E")), {})]
+        ) as server,
+        client(server) as c,
+    ):
+        result = Navigator(c, FixedSensor(), RecordingRobot()).run("Walk to the kitchen.")
+    assert result.records[0].usage.cached_tokens == 1024
+    assert result.usage.cached_tokens == 1024

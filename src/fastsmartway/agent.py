@@ -37,6 +37,7 @@ __all__ = [
     "State",
     "Transition",
     "initial_state",
+    "merge_progress",
     "observe_objects",
     "transition",
 ]
@@ -79,6 +80,10 @@ class AgentConfig:
         frontal_yaws_deg: the yaws of images 1, 2, 3 of a step (left, front, right).
         panorama_yaws_deg: the yaws of images 1..12 of a panorama.
         options: the step's action options offered (a subset of "ABCDE").
+        reply_profile: ``"paper"`` (the paper's step reply) or ``"lean"`` (the
+            same keys; concise Thought and Prediction; Instruction Progress
+            lists only the subgoals that changed, merged here into the carried
+            list; ``docs/latency.md``).
         structured_output: pass the decision's JSON Schema to the MLLM.
         max_observed_objects: most recent object names carried in the prompt.
     """
@@ -99,6 +104,7 @@ class AgentConfig:
     frontal_yaws_deg: tuple[float, ...] = (30.0, 0.0, -30.0)
     panorama_yaws_deg: tuple[float, ...] = tuple(30.0 * i for i in range(12))
     options: str = OPTIONS
+    reply_profile: str = "paper"
     structured_output: bool = True
     max_observed_objects: int = 30
 
@@ -144,6 +150,10 @@ class AgentConfig:
             yaws = tuple(_checks.finite(f"AgentConfig.{name}", y) for y in value)
             object.__setattr__(self, name, yaws)
         _checks.letters("AgentConfig.options", self.options, OPTIONS)
+        if self.reply_profile not in ("paper", "lean"):
+            raise InvalidInputError(
+                f"AgentConfig.reply_profile: expected 'paper' or 'lean', got {self.reply_profile!r}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready settings (for trace headers)."""
@@ -278,6 +288,24 @@ def _forward(
     return allowed, tuple(clamps)
 
 
+def merge_progress(previous: UpdatedHistory | None, update: UpdatedHistory) -> UpdatedHistory:
+    """The lean profile's history: ``update``'s summary, and the carried subgoals with the
+    statuses ``update`` changed (matched by their text; a new subgoal is appended)."""
+    if previous is None:
+        return update
+    progress = list(previous.instruction_progress)
+    for changed in update.instruction_progress:
+        for i, old in enumerate(progress):
+            if old.subgoal.strip().lower() == changed.subgoal.strip().lower():
+                progress[i] = changed
+                break
+        else:
+            progress.append(changed)
+    return UpdatedHistory(
+        trajectory_summary=update.trajectory_summary, instruction_progress=tuple(progress)
+    )
+
+
 def _after_decision(state: State, config: AgentConfig, **changes: Any) -> State:
     decisions = state.decisions + 1
     state = dataclasses.replace(state, decisions=decisions, consecutive_failures=0, **changes)
@@ -394,8 +422,11 @@ def _step(
     obstacles: ObstacleScan | None,
 ) -> Transition:
     notes: list[str] = []
+    history = decision.updated_history
+    if config.reply_profile == "lean":
+        history = merge_progress(state.history, history)
     carried = {
-        "history": decision.updated_history,
+        "history": history,
         "previous_selected_image": decision.selected_image,
         "previous_thought": decision.thought,
         "previous_prediction": decision.prediction,

@@ -88,7 +88,9 @@ class _Checked(_Strict):
 
     @field_validator("instruction_progress", check_fields=False)
     @classmethod
-    def _progress(cls, value: tuple[Subgoal, ...]) -> tuple[Subgoal, ...]:
+    def _progress(cls, value: tuple[Subgoal, ...], info: ValidationInfo) -> tuple[Subgoal, ...]:
+        if (info.context or {}).get("lean"):
+            return value  # the lean profile lists only the subgoals that changed, maybe none
         return _at_least_one(value)
 
 
@@ -422,7 +424,12 @@ def parse_initial(text: str, *, n_images: int = 12) -> InitialDecision:
 
 
 def parse_step(
-    text: str, *, options: str = OPTIONS, fpbr: bool = True, disambiguation: bool = True
+    text: str,
+    *,
+    options: str = OPTIONS,
+    fpbr: bool = True,
+    disambiguation: bool = True,
+    lean: bool = False,
 ) -> StepDecision:
     """Parse a frontal-step reply against what was offered.
 
@@ -433,6 +440,8 @@ def parse_step(
             (and forbidden when off).
         disambiguation: Disambiguation on: ``Confuse`` is required (and
             forbidden when off).
+        lean: the lean reply profile: ``Instruction Progress`` lists only the
+            subgoals that changed, and may be empty.
 
     Raises:
         DecisionParseError: with ``.raw`` and ``.problems`` (one per violation).
@@ -442,6 +451,7 @@ def parse_step(
         "options": _check_options(options),
         "fpbr": bool(fpbr),
         "disambiguation": bool(disambiguation),
+        "lean": bool(lean),
     }
     return _validate(StepDecision, text, context)
 
@@ -608,8 +618,10 @@ class ReplyReader:
         fpbr: bool = True,
         disambiguation: bool = True,
         n_images: int | None = None,
+        lean: bool = False,
     ) -> None:
         self.phase = phase
+        self._lean = bool(lean)
         self.keys = reply_keys(phase, fpbr=fpbr, disambiguation=disambiguation)
         self.action_keys = tuple(k for k in self.keys if k not in _HISTORY_KEYS)
         self._options = _check_options(options)
@@ -732,7 +744,11 @@ class ReplyReader:
         if self.phase == "disambiguation":
             return parse_disambiguation(text, n_images=self._n_images)
         return parse_step(
-            text, options=self._options, fpbr=self._fpbr, disambiguation=self._disambiguation
+            text,
+            options=self._options,
+            fpbr=self._fpbr,
+            disambiguation=self._disambiguation,
+            lean=self._lean,
         )
 
 

@@ -128,6 +128,7 @@ def _render_step(
         step_index=state.decisions + 1,
         fpbr=c.fpbr,
         disambiguation=c.disambiguation,
+        profile=c.reply_profile,
     )
     return library.render_step(context)
 
@@ -606,6 +607,7 @@ class Navigator:
             fpbr=config.fpbr,
             disambiguation=config.disambiguation,
             n_images=n_images,
+            lean=config.reply_profile == "lean" and phase == "step",
         )
         stream_timings: dict[str, float | None] = {"first_token_s": None, "action_s": None}
         start = self.clock()
@@ -696,6 +698,8 @@ class Navigator:
                     trajectory_summary=final.trajectory_summary,  # type: ignore[union-attr]
                     instruction_progress=final.instruction_progress,  # type: ignore[union-attr]
                 )
+            elif config.reply_profile == "lean" and phase == "step":
+                history = agent.merge_progress(state.history, history)
             new_state = dataclasses.replace(step.state, history=history)
         return _EarlyStep(True, new_state, motion_box.get("motion"), completion, None)
 

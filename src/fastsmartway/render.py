@@ -137,6 +137,9 @@ class StepContext:
             the previous decision; the prediction is shown only with FPBR.
         options: the offered option letters, a subset of ``"ABCDE"``.
         step_index: 1 for the first frontal step.
+        profile: ``"paper"`` (the paper's reply) or ``"lean"``: the same keys,
+            a concise Thought and Prediction, and Instruction Progress listing
+            only the subgoals whose status changed (``docs/latency.md``).
     """
 
     instruction: str
@@ -150,6 +153,7 @@ class StepContext:
     step_index: int = 1
     fpbr: bool = True
     disambiguation: bool = True
+    profile: str = "paper"
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,15 +214,26 @@ class PromptLibrary:
         template_dir: a folder of the user's own templates with the package's
             names (``step.j2``, ...). Files found there win; any other template
             comes from the package, so a user can override just one.
+        order: ``"paper"`` (the paper's order, the default) or
+            ``"cache_friendly"``: the step prompt's fixed blocks (action
+            options, decision procedure) come right after the instruction,
+            ahead of everything that changes per step, so that all steps of
+            an episode share a long prompt prefix that servers cache
+            (``docs/latency.md``).
 
     Raises:
         InvalidInputError: ``template_dir`` is not a folder.
     """
 
     template_dir: str | os.PathLike[str] | None = None
+    order: str = "paper"
     _env: jinja2.Environment = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if self.order not in ("paper", "cache_friendly"):
+            raise InvalidInputError(
+                f"order: expected 'paper' or 'cache_friendly', got {self.order!r}"
+            )
         search = [_default_template_dir()]
         if self.template_dir is not None:
             path = os.fspath(self.template_dir)
@@ -341,6 +356,8 @@ class PromptLibrary:
             "options": [(letter, ACTION_OPTIONS[letter].meaning) for letter in options],
             "fpbr": bool(context.fpbr),
             "disambiguation": bool(context.disambiguation),
+            "order": self.order,
+            "profile": getattr(context, "profile", "paper"),
         }
 
     def render_initial(self, context: InitialContext) -> Prompt:
@@ -359,6 +376,10 @@ class PromptLibrary:
         if not options or any(letter not in ACTION_OPTIONS for letter in options):
             raise InvalidInputError(
                 f"StepContext.options: expected letters from 'ABCDE', got {options!r}"
+            )
+        if context.profile not in ("paper", "lean"):
+            raise InvalidInputError(
+                f"StepContext.profile: expected 'paper' or 'lean', got {context.profile!r}"
             )
         if len(context.observation.images) != 3:
             raise InvalidInputError(

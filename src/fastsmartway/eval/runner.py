@@ -88,6 +88,7 @@ class EpisodeRow(BaseModel):
     prompt_tokens: int = 0
     completion_tokens: int = 0
     total_tokens: int = 0
+    cached_tokens: int = 0
     distance: DistanceKind = "geodesic"
     positions: list[list[float]] = Field(default_factory=list)
 
@@ -173,6 +174,7 @@ def run_episode(
             prompt_tokens=usage.prompt_tokens,
             completion_tokens=usage.completion_tokens,
             total_tokens=usage.total_tokens,
+            cached_tokens=usage.cached_tokens,
             positions=[list(p) for p in positions],
         )
     except Exception as err:  # one failing episode never stops the others; recorded in its row
@@ -241,6 +243,7 @@ class Report(BaseModel):
             "prompt": float(sum(r.prompt_tokens for r in ok)),
             "completion": float(sum(r.completion_tokens for r in ok)),
             "total": float(sum(r.total_tokens for r in ok)),
+            "cached": float(sum(r.cached_tokens for r in ok)),
             "per_episode": sum(r.total_tokens for r in ok) / len(ok) if ok else 0.0,
         }
         return cls(
@@ -289,7 +292,8 @@ class Report(BaseModel):
             f"| total | {lat['total_per_step']:.3f} |",
             "",
             f"Steps per episode: {lat['steps_per_episode']:.1f}. Tokens: {self.tokens['total']:.0f} in all, "
-            f"{self.tokens['per_episode']:.0f} per episode.",
+            f"{self.tokens['per_episode']:.0f} per episode, "
+            f"{self.tokens.get('cached', 0.0):.0f} prompt tokens served from the server's cache.",
         ]
         return "\n".join(lines) + "\n"
 
