@@ -34,6 +34,7 @@ RANKS: dict[str, int] = {
     "tagger": 14,
     "replay": 14,
     "testing": 14,
+    "tokens": 14,
     "eval": 15,
     "sim": 15,
     "_warmup": 16,

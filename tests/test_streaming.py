@@ -422,7 +422,9 @@ def test_cache_friendly_order_shares_the_fixed_blocks_across_steps():
     assert len(common) > len(pa) * 0.5
     paper = PromptLibrary().render_step(fx.step_context(**fx.ABLATIONS["both"]))
     whole = "".join(m.text for m in paper.messages)
-    assert whole.index("Step 3.") < whole.index("Action options:")  # the paper's order stays default
+    assert whole.index("Step 3.") < whole.index(
+        "Action options:"
+    )  # the paper's order stays default
     assert "Action options:" not in _text_prefix(paper)
     assert sorted(m.text for m in paper.messages) != sorted(m.text for m in a.messages)
     assert a.phase == paper.phase == "step"

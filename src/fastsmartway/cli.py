@@ -126,6 +126,18 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument(
         "--templates", help="a folder of your own templates (same names) to render instead"
     )
+    pr.add_argument(
+        "--tokens",
+        action="store_true",
+        help="print input tokens per message and section instead of the prompt "
+        "(o200k, offline: pip install 'fastsmartway[tokens]')",
+    )
+    pr.add_argument(
+        "--detail", choices=("low", "high", "auto"), default="low", help="image detail for --tokens"
+    )
+    pr.add_argument(
+        "--order", choices=("paper", "cache_friendly"), default="paper", help="prompt order"
+    )
     _agent_flags(pr)
 
     commands.add_parser(
@@ -425,7 +437,7 @@ def _prompt(args: argparse.Namespace) -> int:
     episode = generate_episode(scene, args.seed)
     world = Simulator(scene)
     world.reset(episode)
-    library = PromptLibrary(template_dir=args.templates)
+    library = PromptLibrary(template_dir=args.templates, order=args.order)
     panorama = args.phase != "step"
     yaws = config.panorama_yaws_deg if panorama else config.frontal_yaws_deg
     views = world.observe(yaws)
@@ -452,6 +464,19 @@ def _prompt(args: argparse.Namespace) -> int:
         prompt = library.render_step(
             StepContext(episode.instruction, observation, history=history, **flags)
         )
+    if args.tokens:
+        from .tokens import count_prompt_tokens
+
+        counted = count_prompt_tokens(prompt, detail=args.detail)
+        print(f"Input tokens ({args.phase} prompt, o200k, images at detail {args.detail}):")
+        for role, text_tokens, image_count in counted.messages:
+            print(f"  {role:<9} text {text_tokens:>5}  images {image_count:>5}")
+        print("  by section:")
+        for name, value in counted.sections.items():
+            print(f"    {name:<13} {value:>5}")
+        print(f"  images in all {counted.images}, chat formatting {counted.formatting}")
+        print(f"  total {counted.total}")
+        return 0
     print(prompt.dump(), end="")
     return 0
 
