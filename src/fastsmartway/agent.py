@@ -84,6 +84,12 @@ class AgentConfig:
             same keys; concise Thought and Prediction; Instruction Progress
             lists only the subgoals that changed, merged here into the carried
             list; ``docs/latency.md``).
+        motion_profile: ``"safe"`` (the default: every forward motion clamped
+            to max_step_m and the drive corridor, ``docs/safety.md``) or
+            ``"paper"``, which reproduces the paper's runs in a simulator: the
+            Safe Distance is executed as answered, turns beyond the views'
+            coverage move too, and only the environment's own collision
+            handling limits motion. **Never use "paper" on a real robot.**
         structured_output: pass the decision's JSON Schema to the MLLM.
         max_observed_objects: most recent object names carried in the prompt.
     """
@@ -105,6 +111,7 @@ class AgentConfig:
     panorama_yaws_deg: tuple[float, ...] = tuple(30.0 * i for i in range(12))
     options: str = OPTIONS
     reply_profile: str = "paper"
+    motion_profile: str = "safe"
     structured_output: bool = True
     max_observed_objects: int = 30
 
@@ -150,6 +157,10 @@ class AgentConfig:
             yaws = tuple(_checks.finite(f"AgentConfig.{name}", y) for y in value)
             object.__setattr__(self, name, yaws)
         _checks.letters("AgentConfig.options", self.options, OPTIONS)
+        if self.motion_profile not in ("safe", "paper"):
+            raise InvalidInputError(
+                f"AgentConfig.motion_profile: expected 'safe' or 'paper', got {self.motion_profile!r}"
+            )
         if self.reply_profile not in ("paper", "lean"):
             raise InvalidInputError(
                 f"AgentConfig.reply_profile: expected 'paper' or 'lean', got {self.reply_profile!r}"
@@ -249,6 +260,8 @@ def _forward(
     and the clamps applied: max_step_m, then the drive corridor (``docs/safety.md``)."""
     clamps = []
     allowed = max(0.0, requested_m)
+    if config.motion_profile == "paper":
+        return allowed, ()  # the paper's runs: executed as answered (docs/evaluation.md)
     if obstacles is None:
         return 0.0, (Clamp("no obstacle scan of the views: turn only", requested_m, 0.0),)
     limit = corridor_clearance(
@@ -406,7 +419,9 @@ def _panorama(
         config,
         phase=Phase.STEP,
         history=history,
-        previous_selected_image=decision.selected_image,
+        # a panorama's image number means nothing among the next step's three frontal
+        # images: the robot turned to face it, so the next prompt says "none"
+        previous_selected_image=None,
         previous_thought=decision.thought,
         previous_prediction=None,
         previous_sentences=None,  # the robot re-oriented: nothing to compare with

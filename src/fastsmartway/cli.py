@@ -36,6 +36,18 @@ def _agent_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, default=20, help="decisions per episode (default 20)"
     )
+    parser.add_argument(
+        "--profile",
+        choices=("safe", "paper"),
+        default="safe",
+        help="motion profile: safe (clamped, the default) or paper (as answered; simulators only)",
+    )
+    parser.add_argument(
+        "--reply",
+        choices=("paper", "lean"),
+        default="paper",
+        help="reply profile: the paper's (default) or lean (shorter replies, same keys)",
+    )
 
 
 def _mllm_flags(parser: argparse.ArgumentParser) -> None:
@@ -80,6 +92,18 @@ def _parser() -> argparse.ArgumentParser:
         "--out", default="fastsmartway-eval", help="output folder (default fastsmartway-eval)"
     )
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.add_argument(
+        "--protocol",
+        choices=("vlnce", "smartway", "opennav", "real_robot"),
+        default="vlnce",
+        help="success rule (default vlnce: stop called and NE < 3 m)",
+    )
+    ev.add_argument(
+        "--dtw", choices=("exact", "fastdtw"), default="exact", help="DTW for nDTW (default exact)"
+    )
+    ev.add_argument(
+        "--max-cost-usd", type=float, help="stop launching episodes once this much was spent"
+    )
     ev.add_argument(
         "--fresh",
         action="store_true",
@@ -164,7 +188,11 @@ def _config(args: argparse.Namespace) -> Any:
     from .agent import AgentConfig
 
     return AgentConfig(
-        fpbr=not args.no_fpbr, disambiguation=not args.no_disambiguation, max_steps=args.max_steps
+        fpbr=not args.no_fpbr,
+        disambiguation=not args.no_disambiguation,
+        max_steps=args.max_steps,
+        motion_profile=args.profile,
+        reply_profile=args.reply,
     )
 
 
@@ -276,6 +304,7 @@ def _demo(args: argparse.Namespace) -> int:
         )
     result = navigator.result()
     navigator.close()
+    positions = env.path()  # the dense path (every 0.25 m), as the metrics use it
     world = env.simulator
     assert world is not None
     measure = env.geodesic_distance
@@ -327,6 +356,9 @@ def _eval(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         settings=settings,
         fresh=args.fresh,
+        protocol=args.protocol,
+        dtw=args.dtw,
+        max_cost_usd=args.max_cost_usd,
     )
     json_path, md_path = report.write(out)
     print(report.markdown())

@@ -109,6 +109,7 @@ def _render_disambiguation(
         history=state.history,
         fpbr=c.fpbr,
         disambiguation=c.disambiguation,
+        previous_thought=state.previous_thought,  # why the model was confused
     )
     return library.render_disambiguation(context)
 
@@ -125,7 +126,7 @@ def _render_step(
         previous_thought=state.previous_thought,
         previous_prediction=state.previous_prediction if c.fpbr else None,
         options=c.options,
-        step_index=state.decisions + 1,
+        step_index=state.decisions,  # the paper's t: the initial panorama is t = 0
         fpbr=c.fpbr,
         disambiguation=c.disambiguation,
         profile=c.reply_profile,

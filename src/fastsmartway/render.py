@@ -158,13 +158,15 @@ class StepContext:
 
 @dataclass(frozen=True, slots=True)
 class DisambiguationContext:
-    """A Disambiguation panorama with the history carried so far."""
+    """A Disambiguation panorama with the history carried so far, and the Thought of the step
+    that declared the confusion (the context of the replanning)."""
 
     instruction: str
     observation: Observation
     history: UpdatedHistory | None = None
     fpbr: bool = True
     disambiguation: bool = True
+    previous_thought: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -406,7 +408,11 @@ class PromptLibrary:
         _check(context, DisambiguationContext, "the disambiguation prompt")
         variables = self._common(context, "disambiguation")
         summary, progress = self._progress(context.history)
-        variables.update(trajectory_summary=summary, instruction_progress=progress)
+        variables.update(
+            trajectory_summary=summary,
+            instruction_progress=progress,
+            previous_thought=context.previous_thought,
+        )
         keys = reply_keys("disambiguation")
         return self._prompt(
             "disambiguation.j2",

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,8 +20,11 @@ from ..errors import InvalidInputError
 from . import _dtw
 
 __all__ = [
+    "DTW_MODES",
+    "PROTOCOLS",
     "SUCCESS_DISTANCE_M",
     "Distance",
+    "SuccessRule",
     "dtw",
     "euclidean_distance",
     "navigation_error",
@@ -136,9 +140,42 @@ def _deduplicated(points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return points[keep]
 
 
-def dtw(path: Sequence[Position], reference: Sequence[Position]) -> float:
-    """Exact dynamic time warping distance with Euclidean cost (numba, O(n*m) time, O(m) memory)."""
-    return float(_dtw.dtw_distance(_points(path, "path"), _points(reference, "reference")))
+DTW_MODES = ("exact", "fastdtw")
+
+
+def _euclidean(a: Any, b: Any) -> float:
+    return float(np.linalg.norm(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)))
+
+
+def dtw(
+    path: Sequence[Position] | npt.NDArray[np.float64],
+    reference: Sequence[Position] | npt.NDArray[np.float64],
+    *,
+    mode: str = "exact",
+) -> float:
+    """Dynamic time warping distance with Euclidean cost.
+
+    ``mode="exact"`` (the default): exact DTW (numba, O(n*m) time, O(m)
+    memory). ``mode="fastdtw"``: VLN-CE's call, ``fastdtw(path, reference,
+    dist=euclidean)`` with fastdtw's default radius 1, an approximation that
+    never underestimates (the optional extra ``fastsmartway[fastdtw]``).
+
+    Raises:
+        InvalidInputError: bad positions, an unknown mode, or fastdtw missing.
+    """
+    points, ref = _points(path, "path"), _points(reference, "reference")
+    if mode == "exact":
+        return float(_dtw.dtw_distance(points, ref))
+    if mode == "fastdtw":
+        try:
+            from fastdtw import fastdtw
+        except ImportError as err:
+            raise InvalidInputError(
+                "dtw mode 'fastdtw' needs the optional package: pip install 'fastsmartway[fastdtw]'"
+            ) from err
+        distance, _ = fastdtw(points, ref, dist=_euclidean)
+        return float(distance)
+    raise InvalidInputError(f"mode: expected one of {DTW_MODES}, got {mode!r}")
 
 
 def ndtw(
@@ -146,16 +183,45 @@ def ndtw(
     reference: Sequence[Position],
     *,
     success_distance: float = SUCCESS_DISTANCE_M,
+    mode: str = "exact",
 ) -> float:
     """nDTW = exp(-DTW(P, R) / (len(R) * success_distance)).
 
     ``path`` (the agent's positions) has consecutive duplicates removed first
     (turning in place adds none), as VLN-CE does; ``reference`` is the dense
-    ground-truth locations.
+    ground-truth locations. ``mode`` is the DTW of :func:`dtw`.
     """
     points = _deduplicated(_points(path, "path"))
     ref = _points(reference, "reference")
-    return float(math.exp(-_dtw.dtw_distance(points, ref) / (len(ref) * success_distance)))
+    return float(math.exp(-dtw(points, ref, mode=mode) / (len(ref) * success_distance)))
+
+
+@dataclass(frozen=True, slots=True)
+class SuccessRule:
+    """A success preset: NE threshold, whether stop must be called, and < or <=."""
+
+    name: str
+    success_distance: float
+    require_stop: bool
+    inclusive: bool
+    source: str
+
+    def describe(self) -> str:
+        comparison = "<=" if self.inclusive else "<"
+        stop = "stop called and " if self.require_stop else ""
+        return f"{self.name}: {stop}NE {comparison} {self.success_distance:g} m ({self.source})"
+
+
+PROTOCOLS: dict[str, SuccessRule] = {
+    rule.name: rule
+    for rule in (
+        SuccessRule("vlnce", 3.0, True, False, "VLN-CE's measures.py, geodesic NE"),
+        SuccessRule("smartway", 3.0, True, True, "SmartWay's evaluation"),
+        SuccessRule("opennav", 3.0, False, True, "Open-Nav's evaluation: no stop needed"),
+        SuccessRule("real_robot", 2.0, True, False, "the paper's real-robot runs"),
+    )
+}
+"""The success presets by name (``docs/evaluation.md``)."""
 
 
 def sdtw(success_value: float, ndtw_value: float) -> float:

@@ -17,17 +17,19 @@ import os
 import pickle
 import statistics
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, Protocol, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from .. import _checks
 from ..episode import Episode
 from ..errors import DatasetError, InvalidInputError
 from ..navigator import Navigator
 from ..protocols import Robot, Sensor, Usage
 from . import metrics
+from .costs import Price, cost_usd
 
 __all__ = ["Environment", "EpisodeRow", "Report", "evaluate", "run_episode"]
 
@@ -89,6 +91,8 @@ class EpisodeRow(BaseModel):
     completion_tokens: int = 0
     total_tokens: int = 0
     cached_tokens: int = 0
+    model: str | None = None
+    cost_usd: float | None = None
     distance: DistanceKind = "geodesic"
     positions: list[list[float]] = Field(default_factory=list)
 
@@ -103,6 +107,11 @@ def _distance(env: Environment, kind: DistanceKind) -> Callable[[Any, Any], floa
     return lambda a, b: float(env.geodesic_distance(tuple(a), tuple(b)))
 
 
+def _compact(positions: Sequence[Sequence[float]]) -> list[list[float]]:
+    """Positions rounded to the millimetre, for the rows (results files stay small)."""
+    return [[round(float(c), 3) for c in p] for p in positions]
+
+
 def run_episode(
     episode: Episode,
     make_environment: Callable[[], Environment],
@@ -113,8 +122,16 @@ def run_episode(
     success_distance: float = metrics.SUCCESS_DISTANCE_M,
     require_stop: bool = True,
     inclusive: bool = False,
+    dtw: str = "exact",
+    prices: Mapping[str, Price] | None = None,
 ) -> EpisodeRow:
-    """Run one episode and measure it. Any exception becomes the row's ``error``."""
+    """Run one episode and measure it. Any exception becomes the row's ``error``.
+
+    Positions: the environment's dense path when it keeps one (a ``path()``
+    method returning every position it passed through, at most 0.25 m
+    apart, as VLN-CE records low-level steps), else its position after each
+    decision. TL, nDTW, SDTW and OSR are computed on them.
+    """
     base = {
         "episode_id": str(episode.episode_id),
         "run": run,
@@ -133,6 +150,9 @@ def run_episode(
             positions.append(tuple(env.position()))  # type: ignore[arg-type]
         result = navigator.result()
         navigator.close()
+        dense = getattr(env, "path", None)
+        if callable(dense):
+            positions = [tuple(p) for p in dense()]
         measure = _distance(env, distance)
         goal = episode.goal_position
         ne = metrics.navigation_error(positions[-1], goal, measure)
@@ -149,9 +169,10 @@ def run_episode(
         else:
             d0 = float(measure(episode.start_position, goal))
         reference = episode.gt_locations or episode.reference_path
-        ndtw = metrics.ndtw(positions, reference, success_distance=success_distance)
+        ndtw = metrics.ndtw(positions, reference, success_distance=success_distance, mode=dtw)
         steps = max(1, len(result.records))
         usage = result.usage or Usage()
+        model = next((r.model for r in result.records if r.model), None)
         return EpisodeRow(
             **base,
             success=sr,
@@ -175,11 +196,13 @@ def run_episode(
             completion_tokens=usage.completion_tokens,
             total_tokens=usage.total_tokens,
             cached_tokens=usage.cached_tokens,
-            positions=[list(p) for p in positions],
+            model=model,
+            cost_usd=cost_usd(result.usage, model, prices),
+            positions=_compact(positions),
         )
     except Exception as err:  # one failing episode never stops the others; recorded in its row
         summary = "".join(traceback.format_exception_only(type(err), err)).strip()
-        return EpisodeRow(**base, error=summary, positions=[list(p) for p in positions])
+        return EpisodeRow(**base, error=summary, positions=_compact(positions))
 
 
 class Report(BaseModel):
@@ -202,9 +225,14 @@ class Report(BaseModel):
     success_distance: float
     require_stop: bool
     comparison: Literal["<", "<="] = "<"
+    protocol: str | None = None
+    dtw: str = "exact"
     aggregate: dict[str, dict[str, float]]
     latency_s: dict[str, float]
     tokens: dict[str, float]
+    cost_usd: dict[str, float | None] = Field(default_factory=dict)
+    settings: dict[str, Any] = Field(default_factory=dict)
+    stopped: str | None = None
 
     @classmethod
     def from_rows(
@@ -215,6 +243,10 @@ class Report(BaseModel):
         success_distance: float,
         require_stop: bool,
         inclusive: bool = False,
+        protocol: str | None = None,
+        dtw: str = "exact",
+        settings: dict[str, Any] | None = None,
+        stopped: str | None = None,
     ) -> Report:
         ok = [r for r in rows if r.error is None]
         runs = sorted({r.run for r in rows}) or [0]
@@ -246,8 +278,21 @@ class Report(BaseModel):
             "cached": float(sum(r.cached_tokens for r in ok)),
             "per_episode": sum(r.total_tokens for r in ok) / len(ok) if ok else 0.0,
         }
+        priced = [r.cost_usd for r in rows if r.cost_usd is not None]
+        total_steps = sum(r.steps for r in rows)
+        cost: dict[str, float | None] = {
+            "total": sum(priced) if priced else None,
+            "per_episode": sum(priced) / len(priced) if priced else None,
+            "per_step": sum(priced) / total_steps if priced and total_steps else None,
+            "unpriced_rows": float(sum(1 for r in rows if r.cost_usd is None and r.total_tokens)),
+        }
         return cls(
             rows=list(rows),
+            protocol=protocol,
+            dtw=dtw,
+            cost_usd=cost,
+            settings=dict(settings or {}),
+            stopped=stopped,
             runs=len(runs),
             episodes=len({r.episode_id for r in rows}),
             finished=len(ok),
@@ -267,10 +312,18 @@ class Report(BaseModel):
             "success": "SR", "spl": "SPL", "ndtw": "nDTW", "sdtw": "SDTW", "oracle_success": "OSR",
             "navigation_error": "NE (m)", "path_length": "TL (m)",
         }  # fmt: skip
+        rule = f"NE {self.comparison} {self.success_distance:g} m" + (
+            " and stop called" if self.require_stop else " (stop not required)"
+        )
+        profile = (self.settings.get("config") or {}).get("motion_profile")
         lines = [
             f"Episodes: {self.episodes} x {self.runs} run(s); finished {self.finished}, errors {self.errors}. "
-            f"Distance to goal: {self.distance}; success: NE {self.comparison} {self.success_distance:g} m"
-            f"{' and stop called' if self.require_stop else ''}.",
+            f"Distance to goal: {self.distance}; success ({self.protocol or 'custom'}): {rule}; "
+            f"DTW: {self.dtw}" + (f"; motion profile: {profile}" if profile else "") + ".",
+        ]
+        if self.stopped:
+            lines.append(f"Stopped early: {self.stopped}.")
+        lines += [
             "",
             "| metric | " + ("mean ± std" if self.runs > 1 else "value") + " |",
             "|---|---|",
@@ -295,6 +348,12 @@ class Report(BaseModel):
             f"{self.tokens['per_episode']:.0f} per episode, "
             f"{self.tokens.get('cached', 0.0):.0f} prompt tokens served from the server's cache.",
         ]
+        if self.cost_usd.get("total") is not None:
+            c = self.cost_usd
+            lines.append(
+                f"Cost: ${c['total']:.4f} in all, ${c['per_episode']:.4f} per episode, "
+                f"${c['per_step']:.5f} per step (list prices of docs/evaluation.md)."
+            )
         return "\n".join(lines) + "\n"
 
     def write(self, folder: str | os.PathLike[str], stem: str = "report") -> tuple[Path, Path]:
@@ -398,6 +457,10 @@ def evaluate(
     progress: bool = True,
     settings: dict[str, Any] | None = None,
     fresh: bool = False,
+    protocol: str | None = None,
+    dtw: str = "exact",
+    prices: Mapping[str, Price] | None = None,
+    max_cost_usd: float | None = None,
 ) -> Report:
     """Run ``episodes`` (``runs`` times each) and report their metrics.
 
@@ -420,6 +483,13 @@ def evaluate(
             seeds, ...), JSON-ready; recorded in the results file with the
             success rule and the episode ids, and compared on resume.
         fresh: start the results file over instead of resuming.
+        protocol: a named success rule (``"vlnce"``, ``"smartway"``,
+            ``"opennav"``, ``"real_robot"``; ``metrics.PROTOCOLS``) that sets
+            ``success_distance``, ``require_stop`` and ``inclusive``.
+        dtw: ``"exact"`` or ``"fastdtw"`` (VLN-CE's, an optional extra).
+        prices: the price table for costs (``costs.PRICES`` by default).
+        max_cost_usd: stop launching episodes once the finished ones cost this
+            much (finished rows are kept; the report says it stopped).
         distance: ``"geodesic"`` (the environment's) or ``"euclidean"``
             (explicit fallback; recorded in the report).
         success_distance, require_stop, inclusive: the success rule
@@ -442,8 +512,23 @@ def evaluate(
         raise InvalidInputError(f"runs: expected a positive integer, got {runs!r}")
     if distance not in ("geodesic", "euclidean"):
         raise InvalidInputError(f"distance: expected 'geodesic' or 'euclidean', got {distance!r}")
+    if protocol is not None:
+        rule = metrics.PROTOCOLS.get(protocol)
+        if rule is None:
+            raise InvalidInputError(
+                f"protocol: expected one of {', '.join(metrics.PROTOCOLS)}, got {protocol!r}"
+            )
+        success_distance, require_stop, inclusive = (
+            rule.success_distance, rule.require_stop, rule.inclusive,
+        )  # fmt: skip
+    if dtw not in metrics.DTW_MODES:
+        raise InvalidInputError(f"dtw: expected one of {metrics.DTW_MODES}, got {dtw!r}")
+    if max_cost_usd is not None:
+        max_cost_usd = _checks.non_negative("max_cost_usd", max_cost_usd, "USD")
     recorded = {
         **(settings or {}),
+        "protocol": protocol,
+        "dtw": dtw,
         "episodes": sorted({str(e.episode_id) for e in todo_episodes}),
         "runs": runs,
         "distance": distance,
@@ -517,17 +602,32 @@ def evaluate(
             success_distance=success_distance,
             require_stop=require_stop,
             inclusive=inclusive,
+            dtw=dtw,
+            prices=prices,
         )
+
+    stopped: str | None = None
+
+    def spent() -> float:
+        return sum(r.cost_usd or 0.0 for r in rows.values())
 
     spare: concurrent.futures.Executor | None = None
     try:
         futures = {submit(pool, episode, run): (episode, run) for episode, run in jobs}
         broken: list[tuple[Episode, int]] = []
         for future in concurrent.futures.as_completed(futures):
+            if future.cancelled():
+                continue
             try:
                 record(future.result())
             except concurrent.futures.BrokenExecutor:
                 broken.append(futures[future])
+            if max_cost_usd is not None and stopped is None and spent() >= max_cost_usd:
+                cancelled = sum(1 for f in futures if f.cancel())
+                stopped = (
+                    f"the spending cap of ${max_cost_usd:g} was reached (${spent():.4f}); "
+                    f"{cancelled} episode run(s) not launched"
+                )
         # a dead worker breaks the whole pool: every unfinished job fails with it. Each is run
         # again alone in a fresh one-worker pool; the one that kills its worker again is the
         # culprit and becomes an error row.
@@ -570,4 +670,8 @@ def evaluate(
         success_distance=success_distance,
         require_stop=require_stop,
         inclusive=inclusive,
+        protocol=protocol,
+        dtw=dtw,
+        settings=recorded,
+        stopped=stopped,
     )

@@ -54,6 +54,10 @@ class ProceduralEnvironment:
     def position(self) -> tuple[float, float, float]:
         return self._sim().position()
 
+    def path(self) -> list[tuple[float, float, float]]:
+        """The dense path of the episode so far (at most 0.25 m apart), habitat coordinates."""
+        return self._sim().path()
+
     def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
         return self._sim().geodesic_distance(a, b)
 

@@ -29,6 +29,8 @@ from .scene import LABELS, ROOM_TYPES, Scene
 __all__ = ["PALETTE", "Simulator", "label_name"]
 
 N_LABELS = len(LABELS)
+DENSE_STEP_M = 0.25
+"""The dense path's spacing: a position every 0.25 m driven (VLN-CE's forward step)."""
 
 
 def label_name(label: int) -> str:
@@ -156,6 +158,11 @@ class Simulator:
         """The robot's position in habitat coordinates (floor height 0)."""
         return world_to_habitat((self.x, self.y, 0.0))
 
+    def path(self) -> list[tuple[float, float, float]]:
+        """Every position since ``reset``/``place``, habitat coordinates, at most 0.25 m apart
+        (the dense path VLN-CE's metrics use)."""
+        return [world_to_habitat((x, y, 0.0)) for x, y in self.trajectory]
+
     def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
         """Shortest walkable distance between two habitat positions (metres)."""
         ax, ay, _ = habitat_to_world(a)
@@ -256,11 +263,15 @@ class Simulator:
                     break
                 self.x, self.y = nx, ny
                 travelled += step
+                last_x, last_y = self.trajectory[-1]
+                if math.hypot(self.x - last_x, self.y - last_y) >= DENSE_STEP_M - 1e-9:
+                    self.trajectory.append((self.x, self.y))  # the dense path, VLN-CE's spacing
         if collided:
             self.collisions += 1
         if stopped:
             self.guard_stops += 1
-        self.trajectory.append((self.x, self.y))
+        if self.trajectory[-1] != (self.x, self.y):
+            self.trajectory.append((self.x, self.y))
         return MotionResult(command.turn_deg, travelled, collided, stopped)
 
     def _guard_view(self) -> View:
