@@ -37,6 +37,7 @@ RANKS: dict[str, int] = {
     "tokens": 14,
     "eval": 15,
     "sim": 15,
+    "habitat": 15,
     "_warmup": 16,
     "cli": 17,
 }

@@ -92,6 +92,7 @@ from .errors import (
     RequestRejectedError as RequestRejectedError,
     RetriesExhaustedError as RetriesExhaustedError,
     ServerError as ServerError,
+    SimulatorError as SimulatorError,
     TemplateError as TemplateError,
     TraceError as TraceError,
 )
@@ -113,6 +114,7 @@ from .protocols import (
     MLLM as MLLM,
     Command as Command,
     Completion as Completion,
+    CompletionStream as CompletionStream,
     MotionResult as MotionResult,
     Move as Move,
     NoTagger as NoTagger,
@@ -121,6 +123,7 @@ from .protocols import (
     Robot as Robot,
     Sensor as Sensor,
     Stop as Stop,
+    StreamingMLLM as StreamingMLLM,
     Tagger as Tagger,
     Usage as Usage,
 )
@@ -128,6 +131,7 @@ from .records import (
     EpisodeResult as EpisodeResult,
     StageTimings as StageTimings,
     StepRecord as StepRecord,
+    StreamTimings as StreamTimings,
     Trace as Trace,
     TraceWriter as TraceWriter,
     read_trace as read_trace,

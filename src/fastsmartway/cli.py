@@ -50,6 +50,15 @@ def _agent_flags(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _habitat_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--habitat-python", help="run habitat under this interpreter (e.g. VLN-CE's python3.8)"
+    )
+    parser.add_argument(
+        "--habitat-backend", help=argparse.SUPPRESS
+    )  # module:Class a bridge serves instead of habitat-sim (the tests' stand-in)
+
+
 def _mllm_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mllm",
@@ -82,7 +91,9 @@ def _parser() -> argparse.ArgumentParser:
     _agent_flags(demo)
 
     ev = commands.add_parser("eval", help="evaluate on N procedural episodes")
-    ev.add_argument("--episodes", type=int, default=20, help="number of episodes (default 20)")
+    ev.add_argument(
+        "--episodes", type=int, help="number of episodes (default 20 procedural; all of R2R-CE)"
+    )
     ev.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
     ev.add_argument(
         "--runs", type=int, default=1, help="repeated runs of every episode (default 1)"
@@ -92,6 +103,22 @@ def _parser() -> argparse.ArgumentParser:
         "--out", default="fastsmartway-eval", help="output folder (default fastsmartway-eval)"
     )
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.add_argument(
+        "--dataset",
+        choices=("procedural", "r2r-ce"),
+        default="procedural",
+        help="procedural episodes (default) or R2R-CE in habitat (with --episodes-file, --scenes)",
+    )
+    ev.add_argument("--episodes-file", help="R2R-CE episodes, VLN-CE's {split}.json[.gz]")
+    ev.add_argument("--gt-file", help="R2R-CE ground truth, {split}_gt.json[.gz]")
+    ev.add_argument("--scenes", help="VLN-CE's scene folder (mp3d/<scene>/<scene>.glb, .navmesh)")
+    ev.add_argument(
+        "--subset",
+        choices=("all", "opennav100"),
+        default="all",
+        help="opennav100: the 100 val-unseen episodes the paper evaluates on",
+    )
+    _habitat_flags(ev)
     ev.add_argument(
         "--protocol",
         choices=("vlnce", "smartway", "opennav", "real_robot"),
@@ -163,6 +190,13 @@ def _parser() -> argparse.ArgumentParser:
         "--order", choices=("paper", "cache_friendly"), default="paper", help="prompt order"
     )
     _agent_flags(pr)
+
+    hc = commands.add_parser(
+        "habitat-check", help="verify the habitat adapter's conventions on your habitat install"
+    )
+    hc.add_argument("--scenes", required=True, help="VLN-CE's scene folder")
+    hc.add_argument("--episodes-file", help="R2R-CE episodes (default: the 100 shipped ids' file)")
+    _habitat_flags(hc)
 
     commands.add_parser(
         "warmup",
@@ -330,12 +364,18 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.runner import evaluate
     from .sim import ProceduralEnvironment, procedural_episodes
 
-    if args.episodes < 1 or args.runs < 1 or args.workers < 1:
+    if (args.episodes is not None and args.episodes < 1) or args.runs < 1 or args.workers < 1:
         raise CommandError("--episodes, --runs and --workers must be positive")
     config = _config(args)  # a bad setting fails before anything is written
     out = _out_folder(args.out)
-    choice, openai = _choose_mllm(args)
-    episodes = procedural_episodes(args.episodes, args.seed)
+    if args.dataset == "r2r-ce":
+        episodes, make_environment, make_navigator, choice, openai = _habitat_run(args, config)
+    else:
+        choice, openai = _choose_mllm(args)
+        episodes = procedural_episodes(args.episodes or 20, args.seed)
+        make_environment, make_navigator = (
+            ProceduralEnvironment, NavigatorFactory(choice, config, openai),
+        )  # fmt: skip
     settings = {
         "mllm": choice,
         "model": openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
@@ -343,13 +383,13 @@ def _eval(args: argparse.Namespace) -> int:
         else choice,
         "config": config.to_dict(),
         "seed": args.seed,
-        "dataset": "procedural",
+        "dataset": args.dataset,
     }
     out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
         episodes,
-        ProceduralEnvironment,
-        NavigatorFactory(choice, config, openai),
+        make_environment,
+        make_navigator,
         runs=args.runs,
         workers=args.workers,
         results_path=out / "results.jsonl",
@@ -360,6 +400,8 @@ def _eval(args: argparse.Namespace) -> int:
         dtw=args.dtw,
         max_cost_usd=args.max_cost_usd,
     )
+    if hasattr(make_environment, "close"):
+        make_environment.close()  # a habitat bridge's process ends here
     json_path, md_path = report.write(out)
     print(report.markdown())
     print(f"Wrote {json_path}, {md_path} and {out / 'results.jsonl'}")
@@ -369,6 +411,89 @@ def _eval(args: argparse.Namespace) -> int:
             "every episode ended on an authentication error: check the API key and its access"
         )
     return 0
+
+
+class HabitatNavigatorFactory:
+    """Builds a Navigator for a habitat environment (picklable): random or a real MLLM."""
+
+    def __init__(self, mllm: str, config: Any, openai: dict[str, Any]) -> None:
+        self.mllm, self.config, self.openai = mllm, config, openai
+
+    def __call__(self, env: Any) -> Any:
+        from .navigator import Navigator
+
+        if self.mllm == "random":
+            from .sim import RandomMLLM
+
+            model: Any = RandomMLLM(seed=zlib.crc32(str(env.episode.episode_id).encode()))
+            return Navigator(model, env, env, config=self.config)
+        from .client import OpenAIChat
+        from .tagger import MLLMTagger
+
+        model = OpenAIChat.from_env(**self.openai)
+        return Navigator(model, env, env, tagger=MLLMTagger(model), config=self.config)
+
+
+def _habitat_episodes(args: argparse.Namespace) -> Any:
+    from .eval.r2r import load_r2r_ce
+    from .habitat import opennav100_ids
+
+    if not args.episodes_file or not args.scenes:
+        raise CommandError("--dataset r2r-ce needs --episodes-file and --scenes")
+    episodes = load_r2r_ce(args.episodes_file, args.gt_file, strict_gt=False)
+    if getattr(args, "subset", "all") == "opennav100":
+        wanted = set(opennav100_ids())
+        episodes = [e for e in episodes if str(e.episode_id) in wanted]
+        if not episodes:
+            raise CommandError(f"{args.episodes_file}: none of the opennav100 episodes is in it")
+    return episodes
+
+
+def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
+    from .habitat import HabitatFactory
+
+    episodes = _habitat_episodes(args)
+    if args.episodes is not None and args.episodes < len(episodes):
+        episodes = episodes[: args.episodes]
+    if args.mllm == "oracle":
+        raise CommandError("--mllm oracle reads the built-in simulator's map: use random or openai")
+    choice, openai = ("random", {}) if args.mllm == "random" else _choose_mllm(args)
+    if choice == "oracle":
+        raise CommandError(
+            "no MLLM configured for habitat: set FASTSMARTWAY_MODEL (and OPENAI_API_KEY) or "
+            "pass --mllm random"
+        )
+    factory = HabitatFactory(args.scenes, python=args.habitat_python, backend=args.habitat_backend)
+    return episodes, factory, HabitatNavigatorFactory(choice, config, openai), choice, openai
+
+
+def _habitat_check(args: argparse.Namespace) -> int:
+    from .errors import FastSmartWayError
+    from .eval.r2r import load_r2r_ce
+    from .habitat import HabitatFactory, opennav100_ids, resolve_scene
+    from .habitat.check import run_checks, table
+
+    path = args.episodes_file
+    if path is None:
+        raise CommandError("--episodes-file: give VLN-CE's val_unseen.json.gz (or the shipped 100)")
+    episodes = load_r2r_ce(path)
+    wanted = set(opennav100_ids())
+    ordered = [e for e in episodes if str(e.episode_id) in wanted] or episodes
+    for episode in ordered:
+        try:
+            resolve_scene(args.scenes, episode.scene_id)
+        except FastSmartWayError:
+            continue
+        break
+    else:
+        raise CommandError(f"--scenes {args.scenes}: none of the episodes' scenes is there")
+    env = HabitatFactory(args.scenes, python=args.habitat_python, backend=args.habitat_backend)()
+    try:
+        checks = run_checks(env, episode)
+    finally:
+        env.backend.close()
+    print(table(checks, f"{episode.scene_id} (episode {episode.episode_id})"), end="")
+    return 0 if all(c.ok for c in checks) else 1
 
 
 def _out_folder(value: str) -> Path:
@@ -524,6 +649,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "describe": _describe,
         "prompt": _prompt,
         "warmup": _warmup,
+        "habitat-check": _habitat_check,
     }
     try:
         return handlers[args.command](args)

@@ -20,6 +20,7 @@
     ├── NavigationError                       the navigator was used out of order
     ├── DatasetError                          an episode, ground-truth or results file is malformed
     ├── TraceError                            a trace file is malformed
+    ├── SimulatorError                        an outside simulator (habitat, its bridge) failed
     └── RecordingError                        a RecordingMLLM file is malformed
 
 Every exception the package raises on purpose derives from
@@ -51,6 +52,7 @@ __all__ = [
     "RequestRejectedError",
     "RetriesExhaustedError",
     "ServerError",
+    "SimulatorError",
     "TemplateError",
     "TraceError",
 ]
@@ -184,6 +186,11 @@ class TraceError(FastSmartWayError):
 class DatasetError(FastSmartWayError):
     """An episode, ground-truth or results file is malformed (or does not match the run); the
     message names the file, episode and key."""
+
+
+class SimulatorError(FastSmartWayError):
+    """An outside simulator failed: habitat-sim not installed, a scene that does not load, the
+    bridge interpreter missing or dead. The episode it happened in becomes an error row."""
 
 
 class RecordingError(FastSmartWayError):

@@ -1,0 +1,296 @@
+"""R2R-CE episodes in habitat through a :class:`~fastsmartway.habitat.backend.HabitatBackend`.
+
+:class:`HabitatEnvironment` is the evaluation's ``Environment`` and the navigator's ``Sensor``
+and ``Robot`` at once. Everything here is pure logic over the backend's few calls: scene paths,
+habitat's frame (``docs/conventions.md``), the peers' high-to-low motion (the turn set directly,
+forward in 0.25 m steps with the navmesh's ``try_step``, collisions, every position recorded),
+and geodesic distances.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..camera import Intrinsics, View, wrap_deg
+from ..episode import (
+    Episode,
+    Vec3,
+    habitat_forward,
+    habitat_to_world,
+    habitat_yaw_deg,
+    yaw_to_habitat_rotation,
+)
+from ..errors import DatasetError, SimulatorError
+from ..protocols import Command, MotionResult, Pose, Stop
+from .backend import BridgeBackend, HabitatBackend, in_process_backend
+
+__all__ = ["HabitatConfig", "HabitatEnvironment", "HabitatFactory", "resolve_scene"]
+
+log = logging.getLogger("fastsmartway.habitat")
+
+
+@dataclass(frozen=True, slots=True)
+class HabitatConfig:
+    """The sensors and motion of the paper and VLN-CE.
+
+    Attributes:
+        depth_px, rgb_px: square depth (256) and RGB (224) images.
+        hfov_deg: both cameras' horizontal field of view (90).
+        height_m: the cameras above the agent's base (1.25).
+        forward_step_m: the low-level forward step (0.25, VLN-CE's).
+        geodesic_tolerance: a relative difference between the navmesh's start-goal
+            geodesic and the episode's ``info.geodesic_distance`` above this is logged.
+    """
+
+    depth_px: int = 256
+    rgb_px: int = 224
+    hfov_deg: float = 90.0
+    height_m: float = 1.25
+    forward_step_m: float = 0.25
+    geodesic_tolerance: float = 0.01
+
+    def sensors(self) -> dict[str, Any]:
+        return {"depth_px": self.depth_px, "rgb_px": self.rgb_px, "hfov_deg": self.hfov_deg,
+                "height_m": self.height_m}  # fmt: skip
+
+
+def resolve_scene(scenes_dir: str | Path, scene_id: str) -> tuple[Path, Path]:
+    """The ``.glb`` and ``.navmesh`` of ``scene_id`` (``mp3d/<scene>/<scene>.glb``) under
+    ``scenes_dir``, laid out as VLN-CE's ``data/scene_datasets`` (``scenes_dir`` may be that
+    folder or its ``mp3d`` child).
+
+    Raises:
+        DatasetError: the folder, the scene or its navmesh is missing (naming the path looked at).
+    """
+    root = Path(scenes_dir)
+    if not root.is_dir():
+        raise DatasetError(f"--scenes {root}: not a folder; expected VLN-CE's data/scene_datasets")
+    relative = Path(scene_id)
+    candidates = [root / relative]
+    if relative.parts and relative.parts[0] == root.name:
+        candidates.append(root / Path(*relative.parts[1:]))
+    for glb in candidates:
+        if glb.is_file():
+            navmesh = glb.with_suffix(".navmesh")
+            if not navmesh.is_file():
+                raise DatasetError(
+                    f"{navmesh}: the scene's navmesh is missing (next to {glb.name})"
+                )
+            return glb, navmesh
+    raise DatasetError(
+        f"scene {scene_id}: not found at {candidates[0]}; expected <scenes>/mp3d/<scene>/<scene>.glb "
+        "(download MP3D for habitat, docs/habitat.md)"
+    )
+
+
+class HabitatEnvironment:
+    """One R2R-CE episode at a time in habitat, as Environment, Sensor and Robot.
+
+    Args:
+        backend: the habitat seam (in-process or a bridge).
+        scenes_dir: VLN-CE's scene folder (``mp3d/<scene>/<scene>.glb`` with ``.navmesh``).
+        config: sensors and motion.
+    """
+
+    def __init__(
+        self, backend: HabitatBackend, scenes_dir: str | Path, config: HabitatConfig | None = None
+    ) -> None:
+        self.backend = backend
+        self.scenes_dir = Path(scenes_dir)
+        self.config = HabitatConfig() if config is None else config
+        k = self.config
+        self.depth_intrinsics = Intrinsics.from_hfov(k.depth_px, k.depth_px, k.hfov_deg)
+        self.episode: Episode | None = None
+        self.notes: list[str] = []
+        self._scene: str | None = None
+        self._position: Vec3 = (0.0, 0.0, 0.0)
+        self._yaw_deg = 0.0
+        self._path: list[Vec3] = []
+
+    # -- Environment -------------------------------------------------------------------------
+
+    @property
+    def sensor(self) -> HabitatEnvironment:
+        return self
+
+    @property
+    def robot(self) -> HabitatEnvironment:
+        return self
+
+    def reset(self, episode: Episode) -> None:
+        """Load the episode's scene (when it changes) and place the agent at its start.
+
+        Raises:
+            DatasetError: the scene or navmesh is missing.
+            SimulatorError: habitat (or its bridge) failed.
+        """
+        glb, navmesh = resolve_scene(self.scenes_dir, episode.scene_id)
+        if self._scene != str(glb):
+            self.backend.load_scene(str(glb), str(navmesh))
+            self._scene = str(glb)
+        self.episode = episode
+        self._position = tuple(float(c) for c in episode.start_position)  # type: ignore[assignment]
+        self._yaw_deg = habitat_yaw_deg(episode.start_rotation)
+        self.backend.set_agent_state(self._position, list(episode.start_rotation))
+        self._path = [self._position]
+        self.notes = []
+        if episode.geodesic_distance:
+            measured = self.geodesic_distance(episode.start_position, episode.goal_position)
+            relative = abs(measured - episode.geodesic_distance) / episode.geodesic_distance
+            if relative > self.config.geodesic_tolerance:
+                note = (
+                    f"episode {episode.episode_id}: the navmesh's start-goal geodesic {measured:.3f} m "
+                    f"differs from the episode's {episode.geodesic_distance:.3f} m by {relative:.1%}"
+                )
+                self.notes.append(note)
+                log.warning(note)
+
+    def position(self) -> Vec3:
+        return self._position
+
+    def path(self) -> list[Vec3]:
+        """Every position since reset, after each low-level step (at most 0.25 m apart)."""
+        return list(self._path)
+
+    def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
+        return float(self.backend.geodesic_distance(list(a), list(b)))
+
+    # -- Sensor ------------------------------------------------------------------------------
+
+    def observe(self, yaws_deg: Sequence[float]) -> list[View]:
+        """RGB-D views at ``yaws_deg`` (CCW from the agent's heading), depth in metres."""
+        frames = self.backend.render([float(y) for y in yaws_deg])
+        if len(frames) != 2 * len(yaws_deg):
+            raise SimulatorError(
+                f"habitat render: expected {2 * len(yaws_deg)} images for {len(yaws_deg)} yaws, "
+                f"got {len(frames)}"
+            )
+        views = []
+        for i, yaw in enumerate(yaws_deg):
+            rgb, depth = frames[2 * i], frames[2 * i + 1]
+            views.append(
+                View(
+                    depth=np.asarray(depth, dtype=np.float32),
+                    intrinsics=self.depth_intrinsics,
+                    yaw_deg=float(yaw),
+                    height_m=self.config.height_m,
+                    rgb=np.ascontiguousarray(rgb, dtype=np.uint8),
+                )
+            )
+        return views
+
+    # -- Robot -------------------------------------------------------------------------------
+
+    def execute(self, command: Command) -> MotionResult:
+        """Turn by the command's angle at once, then drive in 0.25 m steps with ``try_step``.
+
+        A distance that is not a multiple of 0.25 m ends with one shorter step of the
+        remainder (the distance is executed, not rounded). A step whose end differs from its
+        target by more than 1 cm (the navmesh slid or stopped the agent) is a collision; the
+        motion stops after a step that made no headway.
+        """
+        if isinstance(command, Stop):
+            return MotionResult(0.0, 0.0)
+        self._yaw_deg = wrap_deg(self._yaw_deg + command.turn_deg)
+        rotation = yaw_to_habitat_rotation(self._yaw_deg)
+        self.backend.set_agent_state(self._position, list(rotation))
+        forward = np.asarray(habitat_forward(rotation))
+        moved, collided, remaining = 0.0, False, command.forward_m
+        step_m = self.config.forward_step_m
+        while remaining > 1e-9:
+            step = min(step_m, remaining)
+            target = np.asarray(self._position) + forward * step
+            end = self.backend.try_step(list(self._position), list(target))
+            advance = float(np.dot(np.asarray(end) - np.asarray(self._position), forward))
+            if float(np.linalg.norm(np.asarray(end) - target)) > 0.01:
+                collided = True
+            self._position = tuple(float(c) for c in end)  # type: ignore[assignment]
+            self._path.append(self._position)
+            moved += max(0.0, advance)
+            remaining -= step
+            if advance < 1e-3:
+                break
+        self.backend.set_agent_state(self._position, list(rotation))
+        return MotionResult(command.turn_deg, moved, collided)
+
+    def pose(self) -> Pose:
+        x, y, _ = habitat_to_world(self._position)
+        return Pose(x, y, self._yaw_deg)
+
+
+@dataclass
+class HabitatFactory:
+    """Makes :class:`HabitatEnvironment` s for ``evaluate`` (picklable for process pools).
+
+    One backend per worker thread is made on first use and reused for later episodes (a
+    scene loads once per scene, not per episode); a bridge that died is replaced.
+
+    Args:
+        scenes_dir: VLN-CE's scene folder.
+        python: run habitat under this interpreter (a bridge); None: in this one.
+        backend: ``"module:Class"`` a bridge serves instead of habitat-sim (tests).
+        config: sensors and motion.
+    """
+
+    scenes_dir: str
+    python: str | None = None
+    backend: str | None = None
+    config: HabitatConfig = field(default_factory=HabitatConfig)
+
+    def __post_init__(self) -> None:
+        self._local = threading.local()
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_local"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
+
+    def _backend(self) -> HabitatBackend:
+        backend = getattr(self._local, "backend", None)
+        alive = backend is not None and (
+            not isinstance(backend, BridgeBackend) or backend._process.poll() is None
+        )
+        if not alive:
+            if self.python is not None or self.backend is not None:
+                backend = BridgeBackend(self.python or _this_python(), backend=self.backend,
+                                        **self.config.sensors())  # fmt: skip
+            else:
+                backend = in_process_backend(**self.config.sensors())
+            self._local.backend = backend
+            self._local.environment = HabitatEnvironment(backend, self.scenes_dir, self.config)
+        assert backend is not None
+        made: HabitatBackend = backend
+        return made
+
+    def close(self) -> None:
+        """Close this thread's backend (a bridge's process ends)."""
+        backend = getattr(self._local, "backend", None)
+        if backend is not None:
+            backend.close()
+            self._local.backend = None
+
+    def __call__(self) -> HabitatEnvironment:
+        self._backend()
+        environment: HabitatEnvironment = self._local.environment
+        return environment
+
+
+def _this_python() -> str:
+    import sys
+
+    return sys.executable
+
+
+def episode_seed(episode: Episode) -> int:
+    """A stable seed of an episode (CRC32 of its id): for the random baseline."""
+    return zlib.crc32(str(episode.episode_id).encode())

@@ -1,0 +1,103 @@
+"""A stand-in habitat backend built on the package's own simulator (for tests and demos).
+
+It follows :class:`~fastsmartway.habitat.backend.HabitatBackend` call for call, in habitat's
+frame, so the adapter's whole logic, the bridge protocol and the CLI run end to end where
+habitat-sim cannot be installed. Scenes are procedural: ``.../proc-<seed>/proc-<seed>.glb``
+loads :func:`fastsmartway.sim.generate_scene` with that seed (the files themselves are only
+checked to exist, as habitat would). ``try_step`` stops at the first blocked 2 cm instead of
+sliding along walls as habitat's navmesh does: the one behavioural difference.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..episode import habitat_to_world, habitat_yaw_deg, world_to_habitat
+from ..errors import InvalidInputError
+from ..sim import Simulator, generate_scene
+
+__all__ = ["SimulatorBackend"]
+
+
+class SimulatorBackend:
+    """The built-in simulator behind habitat's backend calls."""
+
+    def __init__(
+        self, depth_px: int = 256, rgb_px: int = 224, hfov_deg: float = 90.0, height_m: float = 1.25
+    ) -> None:
+        self.depth_px, self.rgb_px = int(depth_px), int(rgb_px)
+        self.hfov_deg, self.height_m = float(hfov_deg), float(height_m)
+        self.sim: Simulator | None = None
+
+    def _world(self) -> Simulator:
+        if self.sim is None:
+            raise InvalidInputError("no scene loaded: call load_scene first")
+        return self.sim
+
+    def load_scene(self, scene_path: str, navmesh_path: str) -> None:
+        for path in (scene_path, navmesh_path):
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"{path}: no such file")
+        match = re.fullmatch(r"proc-(\d+)", Path(scene_path).stem)
+        if match is None:
+            raise InvalidInputError(
+                f"{scene_path}: the stand-in loads procedural scenes named proc-<seed>.glb"
+            )
+        self.sim = Simulator(
+            generate_scene(int(match.group(1))),
+            guard=None,
+            depth_size_px=self.depth_px,
+            rgb_size_px=self.rgb_px,
+            hfov_deg=self.hfov_deg,
+            camera_height_m=self.height_m,
+        )
+        self.sim.place(*self._free_point(), 0.0)
+
+    def _free_point(self) -> tuple[float, float]:
+        room = self._world().scene.rooms[0]
+        return room.centre
+
+    def set_agent_state(self, position: Sequence[float], rotation: Sequence[float]) -> None:
+        x, y, _ = habitat_to_world(position)
+        self._world().place(x, y, habitat_yaw_deg(rotation))
+
+    def get_agent_state(self) -> tuple[list[float], list[float]]:
+        world = self._world()
+        half = math.radians(world.yaw_deg) / 2.0
+        return list(world.position()), [0.0, math.sin(half), 0.0, math.cos(half)]
+
+    def render(self, yaws_deg: Sequence[float]) -> list[npt.NDArray[Any]]:
+        world = self._world()
+        frames: list[npt.NDArray[Any]] = []
+        for view in world.observe([float(y) for y in yaws_deg]):
+            assert view.depth is not None
+            assert isinstance(view.rgb, np.ndarray)
+            frames += [np.array(view.rgb), np.array(view.depth)]
+        return frames
+
+    def try_step(self, start: Sequence[float], end: Sequence[float]) -> list[float]:
+        world = self._world()
+        sx, sy, _ = habitat_to_world(start)
+        ex, ey, _ = habitat_to_world(end)
+        length = math.hypot(ex - sx, ey - sy)
+        n = max(1, math.ceil(length / 0.02))
+        x, y = sx, sy
+        for k in range(1, n + 1):
+            nx, ny = sx + (ex - sx) * k / n, sy + (ey - sy) * k / n
+            if not world.grid.is_free(nx, ny):
+                break
+            x, y = nx, ny
+        return list(world_to_habitat((x, y, 0.0)))
+
+    def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
+        return float(self._world().geodesic_distance(a, b))
+
+    def close(self) -> None:
+        self.sim = None

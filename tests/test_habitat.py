@@ -1,0 +1,283 @@
+"""The Habitat adapter through its backend seam, with a stand-in built on the package's simulator:
+in-process and through the bridge subprocess, frames, motion, dense paths, errors and the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fastsmartway import (
+    DatasetError,
+    Move,
+    SimulatorError,
+    evaluate,
+    load_r2r_ce,
+    sim,
+)
+from fastsmartway.episode import habitat_yaw_deg, yaw_to_habitat_rotation
+from fastsmartway.habitat import (
+    BridgeBackend,
+    HabitatEnvironment,
+    HabitatFactory,
+    bridge_server,
+    in_process_backend,
+    opennav100_ids,
+    resolve_scene,
+)
+from fastsmartway.habitat.check import run_checks
+from fastsmartway.habitat.standin import SimulatorBackend
+
+DATA = Path(__file__).resolve().parent / "data"
+STANDIN = "fastsmartway.habitat.standin:SimulatorBackend"
+
+
+def r2r_episodes(seeds=(5, 6)):
+    """Procedural episodes in R2R-CE's form, their scenes under mp3d/proc-<seed>/."""
+    out = []
+    for seed in seeds:
+        scene = sim.generate_scene(seed)
+        episode = sim.generate_episode(scene, seed)
+        out.append(dataclasses.replace(episode, episode_id=seed,
+                                       scene_id=f"mp3d/proc-{seed}/proc-{seed}.glb"))  # fmt: skip
+    return out
+
+
+@pytest.fixture
+def scenes(tmp_path):
+    for seed in (5, 6):
+        folder = tmp_path / "scene_datasets" / "mp3d" / f"proc-{seed}"
+        folder.mkdir(parents=True)
+        (folder / f"proc-{seed}.glb").write_bytes(b"glTF")
+        (folder / f"proc-{seed}.navmesh").write_bytes(b"navmesh")
+    return tmp_path / "scene_datasets"
+
+
+def write_r2r(path, episodes):
+    """The episodes as VLN-CE's {split}.json.gz and {split}_gt.json.gz."""
+    data = {"episodes": [
+        {"episode_id": e.episode_id, "trajectory_id": 1, "scene_id": e.scene_id,
+         "start_position": list(e.start_position), "start_rotation": list(e.start_rotation),
+         "info": {"geodesic_distance": e.geodesic_distance},
+         "goals": [{"position": list(e.goal_position), "radius": 3.0}],
+         "instruction": {"instruction_text": e.instruction},
+         "reference_path": [list(p) for p in e.reference_path]}
+        for e in episodes]}  # fmt: skip
+    gt = {str(e.episode_id): {"locations": [list(p) for p in e.gt_locations]} for e in episodes}
+    episodes_file, gt_file = path / "val.json.gz", path / "val_gt.json.gz"
+    episodes_file.write_bytes(gzip.compress(json.dumps(data).encode()))
+    gt_file.write_bytes(gzip.compress(json.dumps(gt).encode()))
+    return episodes_file, gt_file
+
+
+def test_frames_on_the_real_episodes_agree_with_the_bridge():
+    """On the 100 real episodes: yaw <-> quaternion round trips, and the bridge's own (Python 3.8)
+    yaw formula agrees with the package's."""
+    episodes = load_r2r_ce(DATA / "r2r_ce_opennav100.json.gz")
+    for episode in episodes:
+        yaw = habitat_yaw_deg(episode.start_rotation)
+        assert habitat_yaw_deg(yaw_to_habitat_rotation(yaw)) == pytest.approx(yaw, abs=1e-9)
+        assert bridge_server._quaternion_yaw_deg(episode.start_rotation) == pytest.approx(
+            yaw, abs=1e-6
+        )
+        q = bridge_server._yaw_quaternion(yaw)
+        assert habitat_yaw_deg(q) == pytest.approx(yaw, abs=1e-9)
+    assert sorted(opennav100_ids(), key=int) == sorted(
+        (str(e.episode_id) for e in episodes), key=int
+    )
+
+
+def test_scene_resolution_and_its_errors(scenes, tmp_path):
+    """mp3d/<scene>/<scene>.glb under --scenes (or its mp3d child); clear errors otherwise."""
+    glb, navmesh = resolve_scene(scenes, "mp3d/proc-5/proc-5.glb")
+    assert glb.name == "proc-5.glb"
+    assert navmesh.suffix == ".navmesh"
+    assert resolve_scene(scenes / "mp3d", "mp3d/proc-5/proc-5.glb")[0] == glb
+    with pytest.raises(DatasetError, match="not found at"):
+        resolve_scene(scenes, "mp3d/nope/nope.glb")
+    (scenes / "mp3d" / "proc-6" / "proc-6.navmesh").unlink()
+    with pytest.raises(DatasetError, match="navmesh is missing"):
+        resolve_scene(scenes, "mp3d/proc-6/proc-6.glb")
+    with pytest.raises(DatasetError, match="not a folder"):
+        resolve_scene(tmp_path / "missing", "mp3d/proc-5/proc-5.glb")
+
+
+def test_in_process_environment_views_motion_and_dense_path(scenes):
+    """Views in metres at the asked yaws; forward in 0.25 m steps with the remainder last; every
+    position recorded."""
+    episode = r2r_episodes((5,))[0]
+    env = HabitatEnvironment(SimulatorBackend(), scenes)
+    env.reset(episode)
+    views = env.observe([30.0, 0.0, -30.0])
+    assert [v.yaw_deg for v in views] == [30.0, 0.0, -30.0]
+    assert views[0].depth.shape == (256, 256)
+    assert views[0].rgb.shape == (224, 224, 3)
+    assert np.nanmax(np.where(np.isfinite(views[1].depth), views[1].depth, np.nan)) > 1.5
+    start = np.array(env.position())
+    result = env.execute(Move(0.0, 0.6))
+    path = np.array(env.path())
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    if not result.collided:
+        assert len(path) == 4  # start, 0.25, 0.5, 0.6
+        assert steps == pytest.approx([0.25, 0.25, 0.1], abs=1e-6)
+        assert result.moved_m == pytest.approx(0.6, abs=1e-6)
+    assert steps.max() <= 0.25 + 1e-6
+    assert np.linalg.norm(np.array(env.position()) - start) == pytest.approx(
+        result.moved_m, abs=1e-6
+    )
+
+
+def test_driving_into_a_wall_is_a_reported_collision(scenes):
+    """A 30 m drive stops at the wall and says it collided."""
+    env = HabitatEnvironment(SimulatorBackend(), scenes)
+    env.reset(r2r_episodes((5,))[0])
+    result = env.execute(Move(0.0, 30.0))
+    assert result.collided
+    assert result.moved_m < 30.0
+
+
+def test_a_geodesic_that_disagrees_with_the_episode_is_noted(scenes):
+    """info.geodesic_distance 50% off the navmesh's: reset notes it (and logs a warning)."""
+    episode = r2r_episodes((5,))[0]
+    env = HabitatEnvironment(SimulatorBackend(), scenes)
+    env.reset(dataclasses.replace(episode, geodesic_distance=episode.geodesic_distance * 1.5))
+    assert env.notes
+    assert "differs" in env.notes[0]
+    env.reset(episode)
+    assert env.notes == []
+
+
+def test_the_bridge_gives_the_same_results_as_in_process(scenes):
+    """The stand-in served through the stdin/stdout bridge: identical arrays and motion."""
+    episode = r2r_episodes((5,))[0]
+    local = HabitatEnvironment(SimulatorBackend(), scenes)
+    bridge = BridgeBackend(sys.executable, backend=STANDIN)
+    try:
+        remote = HabitatEnvironment(bridge, scenes)
+        for env in (local, remote):
+            env.reset(episode)
+        a, b = local.observe([0.0, 90.0]), remote.observe([0.0, 90.0])
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x.depth, y.depth)
+            np.testing.assert_array_equal(x.rgb, y.rgb)
+        for env in (local, remote):
+            env.execute(Move(45.0, 1.1))
+        np.testing.assert_allclose(np.array(local.path()), np.array(remote.path()), atol=1e-9)
+        assert local.geodesic_distance(
+            episode.start_position, episode.goal_position
+        ) == pytest.approx(remote.geodesic_distance(episode.start_position, episode.goal_position))
+    finally:
+        bridge.close()
+
+
+def test_bridge_failures_are_simulator_errors():
+    """A missing interpreter, a server error and a dead server: SimulatorError, said plainly."""
+    with pytest.raises(SimulatorError, match="cannot start it"):
+        BridgeBackend("/no/such/python3.8")
+    bridge = BridgeBackend(sys.executable, backend=STANDIN)
+    with pytest.raises(SimulatorError, match="no such file"):
+        bridge.load_scene("/no/scene.glb", "/no/scene.navmesh")
+    bridge._process.kill()
+    bridge._process.wait()
+    with pytest.raises(SimulatorError, match="died"):
+        bridge.render([0.0])
+    bridge.close()
+    no_habitat = BridgeBackend(sys.executable)  # this interpreter has no habitat_sim
+    with pytest.raises(SimulatorError, match=r"habitat_sim|No module"):
+        no_habitat.render([0.0])
+    no_habitat.close()
+
+
+def test_habitat_not_installed_says_how_to_install():
+    """in-process without habitat_sim: one SimulatorError naming conda and the bridge."""
+    with pytest.raises(SimulatorError, match="conda install habitat-sim"):
+        in_process_backend()
+
+
+class Crashing(SimulatorBackend):
+    """A backend whose process dies rendering one scene (as a segfault in habitat would)."""
+
+    def render(self, yaws_deg):
+        import os
+
+        if self.sim is not None and self.sim.scene.seed == 6:
+            os._exit(139)
+        return super().render(yaws_deg)
+
+
+def test_evaluate_in_habitat_through_the_bridge_with_a_crash(scenes, monkeypatch):
+    """Two episodes through the bridge; the bridge dies in the second: an error row, the first fine."""
+    from fastsmartway import AgentConfig
+    from fastsmartway.cli import HabitatNavigatorFactory
+
+    factory = HabitatFactory(str(scenes), python=sys.executable, backend="test_habitat:Crashing")
+    import os
+
+    os.environ["PYTHONPATH"] = os.pathsep.join(
+        [str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]
+    )
+    try:
+        report = evaluate(r2r_episodes((5, 6)), factory,
+                          HabitatNavigatorFactory("random", AgentConfig(), {}), workers=1,
+                          progress=False)  # fmt: skip
+    finally:
+        factory.close()
+    rows = {r.episode_id: r for r in report.rows}
+    assert rows["5"].error is None
+    assert rows["5"].path_length >= 0.0
+    assert "SimulatorError" in rows["6"].error
+    assert "died" in rows["6"].error
+
+
+def test_habitat_check_passes_on_the_stand_in(scenes):
+    """The conventions check: depth in metres, yaw sign, camera height, geodesic, step size."""
+    env = HabitatEnvironment(SimulatorBackend(), scenes)
+    checks = run_checks(env, r2r_episodes((5,))[0])
+    assert [c.name for c in checks if not c.ok] == []
+    assert len(checks) == 6
+
+
+def test_cli_eval_r2r_ce_and_habitat_check(scenes, tmp_path):
+    """`eval --dataset r2r-ce` through the bridge writes the same report; `habitat-check` prints its table."""
+    episodes_file, gt_file = write_r2r(tmp_path, r2r_episodes((5, 6)))
+    common = [
+        "--scenes",
+        str(scenes),
+        "--habitat-python",
+        sys.executable,
+        "--habitat-backend",
+        STANDIN,
+    ]
+    done = subprocess.run(
+        [sys.executable, "-m", "fastsmartway.cli", "eval", "--dataset", "r2r-ce", "--episodes-file",
+         str(episodes_file), "--gt-file", str(gt_file), "--mllm", "random", "--no-progress",
+         "--out", str(tmp_path / "out"), *common],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["episodes"] == 2
+    assert report["errors"] == 0
+    assert report["settings"]["dataset"] == "r2r-ce"
+    check = subprocess.run(
+        [sys.executable, "-m", "fastsmartway.cli", "habitat-check", "--episodes-file",
+         str(episodes_file), *common],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert "| yaw sign" in check.stdout
+    assert "NO" not in check.stdout
+    missing = subprocess.run(
+        [sys.executable, "-m", "fastsmartway.cli", "eval", "--dataset", "r2r-ce", "--episodes-file",
+         str(episodes_file), "--scenes", str(tmp_path / "nowhere"), "--mllm", "random",
+         "--no-progress", "--out", str(tmp_path / "o2")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert missing.returncode == 0  # every episode is an error row, reported
+    assert json.loads((tmp_path / "o2" / "report.json").read_text())["errors"] == 2
