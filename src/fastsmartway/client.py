@@ -26,6 +26,7 @@ from typing import Any, Literal
 import httpx
 
 from .chat import ImagePart, Prompt, TextPart
+from .decisions import _loads_or_none
 from .errors import (
     AuthenticationError,
     BadResponseError,
@@ -66,13 +67,6 @@ ENVIRONMENT = {
 DEFAULT_AZURE_API_VERSION = "2024-10-21"
 _RETRY_STATUS = {408, 409, 429}
 _KEY_PATTERN = re.compile(r"(sk-[A-Za-z0-9_\-]{6,})|(Bearer\s+\S+)")
-
-
-def _loads_or_none(raw: str) -> Any:
-    try:
-        return json.loads(raw)
-    except (ValueError, RecursionError):
-        return None
 
 
 def _first_message(data: Any) -> dict[str, Any] | None:
