@@ -38,6 +38,7 @@ RANKS: dict[str, int] = {
     "eval": 15,
     "sim": 15,
     "habitat": 15,
+    "robots": 15,
     "_warmup": 16,
     "cli": 17,
 }

@@ -143,8 +143,12 @@ def _parser() -> argparse.ArgumentParser:
         "describe", help="spatial sentences from depth images (.npy or 16-bit .png)"
     )
     de.add_argument(
-        "depth", nargs="+", help="depth images: .npy (metres) or 16-bit .png (with --depth-scale)"
+        "depth", nargs="*", help="depth images: .npy (metres) or 16-bit .png (with --depth-scale)"
     )
+    de.add_argument("--bag", help="a rosbag2 folder or .mcap file to replay instead of images")
+    de.add_argument("--depth-topic", help="with --bag: the sensor_msgs/Image depth topic")
+    de.add_argument("--info-topic", help="with --bag: the sensor_msgs/CameraInfo topic")
+    de.add_argument("--plot", help="with --bag: draw the five distances over time into this PNG")
     de.add_argument(
         "--yaw",
         type=float,
@@ -539,11 +543,68 @@ def _load_depth(path: str, scale: float | None) -> Any:
     raise CommandError(f"{path}: expected a .npy or .png depth image")
 
 
+def _describe_bag(args: argparse.Namespace) -> int:
+    from .describe import describe_frontal
+    from .robots.ros import read_depth_bag
+
+    if not args.depth_topic or not args.info_topic:
+        raise CommandError("--bag needs --depth-topic and --info-topic")
+    rows = []
+    start = None
+    for stamp, view in read_depth_bag(args.bag, args.depth_topic, args.info_topic,
+                                      height_m=args.height, pitch_deg=args.pitch):  # fmt: skip
+        start = stamp if start is None else start
+        description = describe_frontal([view])
+        seconds = (stamp - start) / 1e9
+        print(f"t = {seconds:.2f} s")
+        for sentence in description.sentences:
+            print(f"  {sentence}")
+        rows.append((seconds, [d.distance_m for d in description.directions],
+                     [d.label for d in description.directions]))  # fmt: skip
+    if not rows:
+        raise CommandError(f"{args.bag}: no depth image after a CameraInfo on {args.info_topic}")
+    if args.plot:
+        _plot_distances(rows, args.plot)
+        print(f"Wrote {args.plot}")
+    return 0
+
+
+def _plot_distances(rows: list[Any], path: str) -> None:
+    """The five frontal distances over time as a line chart (Pillow), one colour a direction."""
+    from PIL import Image, ImageDraw
+
+    width, height, pad = 720, 360, 40
+    image = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(image)
+    t_end = max(rows[-1][0], 1e-9)
+    top = max((d for _, ds, _ in rows for d in ds if d is not None), default=1.0)
+    colours = ["#1f77b4", "#2ca02c", "#000000", "#ff7f0e", "#d62728"]
+
+    def xy(t: float, d: float) -> tuple[float, float]:
+        return pad + (width - 2 * pad) * t / t_end, height - pad - (height - 2 * pad) * d / top
+
+    draw.line([(pad, height - pad), (width - pad, height - pad)], fill="gray")
+    draw.line([(pad, pad), (pad, height - pad)], fill="gray")
+    draw.text((pad, 8), f"frontal distances over {t_end:.1f} s (max {top:.1f} m)", fill="black")
+    for k, colour in enumerate(colours):
+        points = [xy(t, ds[k]) for t, ds, _ in rows if ds[k] is not None]
+        if len(points) > 1:
+            draw.line(points, fill=colour, width=2)
+        draw.text((width - pad - 150, pad + 14 * k), rows[0][2][k], fill=colour)
+    image.save(path)
+
+
 def _describe(args: argparse.Namespace) -> int:
     from .camera import Intrinsics, View
     from .describe import describe_frontal, describe_panorama
     from .errors import FastSmartWayError
 
+    if args.bag:
+        return _describe_bag(args)
+    if not args.depth:
+        raise CommandError(
+            "give depth images (.npy / .png) or --bag with --depth-topic and --info-topic"
+        )
     n = len(args.depth)
     if args.yaw:
         yaws = args.yaw
