@@ -42,10 +42,11 @@ def typing(session: nox.Session) -> None:
 @nox.session
 def bench(session: nox.Session) -> None:
     """Microbenchmarks of the describer, rendering and parsing (medians, ratios); Markdown tables."""
-    session.install(".[tokens]")
+    session.install(".[tokens,realsense]")
     session.run("python", "benchmarks/bench_describe.py", *session.posargs)
     session.run("python", "benchmarks/bench_prompts.py", *session.posargs)
     session.run("python", "benchmarks/bench_navigator.py")
     session.run("python", "benchmarks/bench_sim.py")
     session.run("python", "benchmarks/bench_safety.py")
     session.run("python", "benchmarks/bench_latency.py")
+    session.run("python", "benchmarks/bench_robots.py")

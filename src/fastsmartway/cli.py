@@ -202,6 +202,23 @@ def _parser() -> argparse.ArgumentParser:
     hc.add_argument("--episodes-file", help="R2R-CE episodes (default: the 100 shipped ids' file)")
     _habitat_flags(hc)
 
+    st = commands.add_parser(
+        "stretch", help="run an instruction on a Hello Robot Stretch with its head RealSense"
+    )
+    st.add_argument("instruction", help="the navigation instruction")
+    st.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="observe, describe, prompt and ask; never move the base",
+    )
+    st.add_argument("--height", type=float, default=1.25, help="camera height above the floor, m")
+    st.add_argument("--tilt", type=float, default=0.0, help="head tilt, degrees down")
+    st.add_argument("--pan-sign", type=float, default=1.0, choices=(1.0, -1.0),
+                    help="+1 when a positive head_pan looks left")  # fmt: skip
+    st.add_argument("--out", default="fastsmartway-stretch", help="trace folder")
+    _mllm_flags(st)
+    _agent_flags(st)
+
     commands.add_parser(
         "warmup",
         help="compile every numba kernel once into numba's cache (for images, CI, worker pools)",
@@ -471,6 +488,45 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
     return episodes, factory, HabitatNavigatorFactory(choice, config, openai), choice, openai
 
 
+def _stretch(args: argparse.Namespace) -> int:
+    from .navigator import Navigator
+    from .robots.realsense import RealSenseCamera
+    from .robots.stretch import StretchRobot, open_stretch
+
+    config = _config(args)
+    out = _out_folder(args.out)
+    camera = RealSenseCamera(height_m=args.height, pitch_deg=args.tilt)  # the SDK, or one line
+    body = open_stretch()  # stretch_body on the robot, or one line saying how to install it
+    pipeline = camera.rs.pipeline()
+    try:
+        pipeline.start()
+    except RuntimeError as err:
+        raise CommandError(f"the RealSense camera does not start: {err}") from err
+    try:
+        robot = StretchRobot(body, lambda yaw: camera.capture(pipeline, yaw), pan_sign=args.pan_sign,
+                             tilt_deg=args.tilt, dry_run=args.dry_run)  # fmt: skip
+        choice, openai = _choose_mllm(args)
+        if choice != "openai":
+            raise CommandError(
+                "a real robot needs a real MLLM: set FASTSMARTWAY_MODEL (or --mllm openai)"
+            )
+        from .client import OpenAIChat
+
+        navigator = Navigator(OpenAIChat.from_env(**openai), robot, robot, config=config,
+                              trace_dir=out)  # fmt: skip
+        result = navigator.run(args.instruction)
+        for record in result.records:
+            t = record.timings
+            print(f"[step {record.index}] {record.phase}: perception {t.perception:.2f} s, "
+                  f"inference {t.inference:.2f} s, command {record.command}")  # fmt: skip
+        print(
+            f"Done: {result.done_reason}{' (dry run: the base never moved)' if args.dry_run else ''}"
+        )
+    finally:
+        pipeline.stop()
+    return 0
+
+
 def _habitat_check(args: argparse.Namespace) -> int:
     from .errors import FastSmartWayError
     from .eval.r2r import load_r2r_ce
@@ -711,6 +767,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "prompt": _prompt,
         "warmup": _warmup,
         "habitat-check": _habitat_check,
+        "stretch": _stretch,
     }
     try:
         return handlers[args.command](args)

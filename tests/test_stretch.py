@@ -1,0 +1,201 @@
+"""The Stretch adapter against a stand-in of its seam: stretch_body's calls, with their signatures
+(read from stretch_body's source), over a simple planar base and head."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import replies
+from fastsmartway import AgentConfig, InvalidInputError, Move, Navigator, Stop
+from fastsmartway.robots.stretch import StretchRobot, open_stretch
+from fastsmartway.testing import ScriptedMLLM, make_view
+
+WALL_X = 2.0  # a wall across the robot's way, 2 m ahead of where it starts
+
+
+class FakeJoint:
+    def __init__(self, head, name):
+        self.head, self.name = head, name
+
+    def wait_until_at_setpoint(self, timeout=15.0):
+        self.head.status[self.name]["pos"] = self.head.targets.get(self.name, 0.0)
+        return True
+
+
+class FakeHead:
+    def __init__(self):
+        self.status = {"head_pan": {"pos": 0.0}, "head_tilt": {"pos": 0.0}}
+        self.targets = {}
+        self.moves = []
+
+    def move_to(self, joint, x_r, v_r=None, a_r=None):
+        self.targets[joint] = x_r
+        self.moves.append((joint, x_r))
+
+    def get_joint(self, name):
+        return FakeJoint(self, name)
+
+
+class FakeBase:
+    """Odometry in x, y, theta; a translation advances 0.05 m per status pull."""
+
+    def __init__(self):
+        self.status = {"x": 0.0, "y": 0.0, "theta": 0.0}
+        self.pending = []
+        self.remaining = 0.0
+        self.rotations = []
+        self.translations = []
+
+    def translate_by(
+        self, x_m, v_m=None, a_m=None, stiffness=None, contact_thresh_N=None, contact_thresh=None
+    ):
+        self.pending.append(("translate", x_m))
+
+    def rotate_by(
+        self, x_r, v_r=None, a_r=None, stiffness=None, contact_thresh_N=None, contact_thresh=None
+    ):
+        self.pending.append(("rotate", x_r))
+
+    def wait_until_at_setpoint(self, timeout=15.0):
+        while self.remaining > 1e-9:
+            self.pull_status()
+        return True
+
+    def pull_status(self):
+        step = min(0.05, self.remaining)
+        self.status["x"] += step * math.cos(self.status["theta"])
+        self.status["y"] += step * math.sin(self.status["theta"])
+        self.remaining -= step
+
+
+class FakeStretch:
+    """stretch_body.robot.Robot's surface as the adapter uses it."""
+
+    def __init__(self):
+        self.base, self.head = FakeBase(), FakeHead()
+        self.pushes = 0
+
+    def push_command(self):
+        self.pushes += 1
+        for kind, value in self.base.pending:
+            if kind == "rotate":
+                self.base.status["theta"] += value
+                self.base.rotations.append(value)
+            elif value == 0.0:
+                self.base.remaining = 0.0  # a zero increment ends the motion where it is
+                self.base.translations.append(0.0)
+            else:
+                self.base.remaining = value
+                self.base.translations.append(value)
+        self.base.pending = []
+
+    def pull_status(self):
+        self.base.pull_status()
+
+
+def camera(body, wall=True):
+    """The head camera: a wall WALL_X ahead of the start (along world x), seen from the base."""
+
+    def capture(yaw_deg):
+        heading = body.base.status["theta"] + math.radians(yaw_deg)
+        if wall and abs(math.cos(heading)) > 0.5:
+            distance = (WALL_X - body.base.status["x"]) / math.cos(heading)
+            if distance > 0:
+                return make_view(yaw_deg, distance)
+        return make_view(yaw_deg, 8.0)
+
+    return capture
+
+
+def test_frontal_views_pan_the_head_only():
+    """Yaws +30, 0, -30: the head pans to each and back to 0; the base never turns."""
+    body = FakeStretch()
+    robot = StretchRobot(body, camera(body))
+    views = robot.observe([30.0, 0.0, -30.0])
+    assert [v.yaw_deg for v in views] == [30.0, 0.0, -30.0]
+    pans = [math.degrees(x) for joint, x in body.head.moves if joint == "head_pan"]
+    assert pans == pytest.approx([30.0, 0.0, -30.0, 0.0])
+    assert body.base.rotations == []
+
+
+def test_the_panorama_turns_the_base_and_back():
+    """Twelve yaws (120 degrees is beyond the pan range): the base turns to each, then back."""
+    body = FakeStretch()
+    views = StretchRobot(body, camera(body)).observe([30.0 * i for i in range(12)])
+    assert len(views) == 12
+    assert len(body.base.rotations) == 12  # eleven 30-degree turns, then the shortest way back
+    heading = math.degrees(body.base.status["theta"]) % 360.0
+    assert min(heading, 360.0 - heading) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_move_turns_then_translates_from_odometry():
+    """Move(20, 1.0) in the open: rotate_by then translate_by; the result comes from odometry."""
+    body = FakeStretch()
+    result = StretchRobot(body, camera(body, wall=False)).execute(Move(20.0, 1.0))
+    assert body.base.rotations == pytest.approx([math.radians(20.0)])
+    assert body.base.translations == [1.0]
+    assert result.turned_deg == pytest.approx(20.0)
+    assert result.moved_m == pytest.approx(1.0, abs=0.02)
+    assert not result.guard_stopped
+
+
+def test_the_guard_stops_the_base_when_the_corridor_closes():
+    """A 3 m command toward the wall 2 m away: the guard stops the base short of it."""
+    body = FakeStretch()
+    robot = StretchRobot(body, camera(body))
+    result = robot.execute(Move(0.0, 3.0))
+    assert result.guard_stopped
+    assert 0.0 in body.base.translations  # the zero increment that stops the base
+    front_edge = body.base.status["x"] + robot.guard.robot_radius_m
+    assert front_edge < WALL_X
+    assert front_edge > WALL_X - 0.2
+
+
+def test_stop_really_stops_and_a_dry_run_never_moves():
+    """Stop sends zero increments; a dry run observes but never moves the base."""
+    body = FakeStretch()
+    StretchRobot(body, camera(body)).execute(Stop())
+    assert body.base.translations == [0.0]
+    dry = FakeStretch()
+    robot = StretchRobot(dry, camera(dry), dry_run=True)
+    assert robot.execute(Move(30.0, 2.0)).moved_m == 0.0
+    assert dry.base.rotations == dry.base.translations == []
+    assert "would execute" in robot.log[0]
+    with pytest.raises(InvalidInputError, match="dry run"):
+        robot.observe([30.0 * i for i in range(12)])
+
+
+def test_a_dry_run_episode_with_the_navigator():
+    """The navigator over a dry-run Stretch: frontal steps observe and decide; the base stays put."""
+    body = FakeStretch()
+    robot = StretchRobot(body, camera(body), dry_run=True)
+    config = AgentConfig(panorama_yaws_deg=(0.0, 60.0, -60.0, 90.0), obstacle_memory_steps=0)
+    nav = Navigator(ScriptedMLLM([replies.initial(1, 1.0), replies.step("A", 2, 1.0), replies.step("E")]),
+                    robot, robot, config=config)  # fmt: skip
+    result = nav.run("Go to the door.")
+    assert result.stop_called
+    assert body.base.status == {"x": 0.0, "y": 0.0, "theta": 0.0}
+    assert all(r.timings.perception >= 0.0 for r in result.records)
+    assert result.records[1].pose.x == 0.0
+
+
+def test_without_stretch_body_the_error_says_how_to_install():
+    """open_stretch() here (no stretch_body): one InvalidInputError naming the package."""
+    with pytest.raises(InvalidInputError, match="hello-robot-stretch-body"):
+        open_stretch()
+
+
+def test_the_stretch_command_without_the_robot_fails_in_one_line():
+    """`fastsmartway stretch --dry-run` on a machine without stretch_body: status 2, one line."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "fastsmartway.cli", "stretch", "Go to the door.",
+                           "--dry-run"], capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 2
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert (
+        "stretch-body" in done.stderr or "pyrealsense2" in done.stderr or "RealSense" in done.stderr
+    )
