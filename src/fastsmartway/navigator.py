@@ -623,11 +623,8 @@ class Navigator:
             for delta in stream:
                 if stream_timings["first_token_s"] is None:
                     stream_timings["first_token_s"] = self.clock() - start
-                if step is not None or early_failed or not isinstance(delta, str):
-                    reader.feed(delta if isinstance(delta, str) else "")
-                    continue
-                reader.feed(delta)
-                if not reader.action_complete:
+                reader.feed(delta if isinstance(delta, str) else "")
+                if step is not None or early_failed or not reader.action_complete:
                     continue
                 try:
                     decision = reader.action()
@@ -663,16 +660,9 @@ class Navigator:
         if error is None and stream is not None:
             completion = stream.completion
         if step is None:
-            if error is not None:
-                fields.setdefault("replies", []).append(reader.text)
-                return _EarlyStep(
-                    False,
-                    state,
-                    None,
-                    Completion(reader.text or " ", "", None) if reader.text else None,
-                    error,
-                )
-            return _EarlyStep(False, state, None, completion, None)
+            if error is not None:  # a failed step; the text that did arrive is recorded
+                fields["replies"] = [reader.text] if reader.text else []
+            return _EarlyStep(False, state, None, completion, error)
         # acted on the action keys: the rest only carries the history
         fields["replies"] = [reader.text]
         fields["problems"] = []

@@ -11,6 +11,7 @@ deviation across runs), the per-step latency breakdown and token usage.
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import json
 import math
 import os
@@ -591,20 +592,22 @@ def evaluate(
             bar.set_postfix(SR=f"{sr:.1f}", errors=sum(1 for r in rows.values() if r.error))
             bar.update(1)
 
+    # one episode run with this evaluation's settings (a partial of a module-level function
+    # pickles, so process pools and Dask take it)
+    job = functools.partial(
+        run_episode,
+        make_environment=make_environment,
+        make_navigator=make_navigator,
+        distance=distance,
+        success_distance=success_distance,
+        require_stop=require_stop,
+        inclusive=inclusive,
+        dtw=dtw,
+        prices=prices,
+    )
+
     def submit(target: concurrent.futures.Executor, episode: Episode, run: int) -> Any:
-        return target.submit(
-            run_episode,
-            episode,
-            make_environment,
-            make_navigator,
-            run=run,
-            distance=distance,
-            success_distance=success_distance,
-            require_stop=require_stop,
-            inclusive=inclusive,
-            dtw=dtw,
-            prices=prices,
-        )
+        return target.submit(job, episode, run=run)
 
     stopped: str | None = None
 
