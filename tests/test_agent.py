@@ -298,7 +298,7 @@ CASES = [
         parse_step(replies.step("A", 2, 1.0, confuse=True)),
         CONFIG,
         None,
-        {"phase": Phase.DISAMBIGUATE, "disambiguations_used": 1},
+        {"phase": Phase.DISAMBIGUATION, "disambiguations_used": 1},
         [],
         ["confused"],
     ),
@@ -399,7 +399,7 @@ CASES = [
     ),
     (
         "disambiguation re-orients and goes back to frontal steps",
-        dataclasses.replace(STEPPING, phase=Phase.DISAMBIGUATE, previous_sentences=("x",)),
+        dataclasses.replace(STEPPING, phase=Phase.DISAMBIGUATION, previous_sentences=("x",)),
         panorama(),
         parse_disambiguation(replies.disambiguation(3, 1.5)),
         CONFIG,

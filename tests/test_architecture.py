@@ -24,25 +24,29 @@ RANKS: dict[str, int] = {
     "actions": 6,
     "chat": 7,
     "decisions": 8,
-    "render": 9,
-    "protocols": 10,
-    "agent": 11,
-    "records": 12,
-    "images": 13,
-    "navigator": 14,
-    "client": 14,
-    "tagger": 14,
-    "replay": 14,
-    "testing": 14,
-    "tokens": 14,
-    "eval": 15,
-    "sim": 15,
-    "habitat": 15,
-    "robots": 15,
-    "_warmup": 16,
-    "cli": 17,
+    "phases": 9,
+    "reader": 10,
+    "render": 10,
+    "protocols": 11,
+    "agent": 12,
+    "records": 13,
+    "images": 14,
+    "wire": 15,
+    "asking": 16,
+    "navigator": 16,
+    "client": 16,
+    "tagger": 16,
+    "replay": 16,
+    "testing": 16,
+    "tokens": 16,
+    "eval": 17,
+    "sim": 17,
+    "habitat": 17,
+    "robots": 17,
+    "_warmup": 18,
+    "cli": 19,
 }
-SHELL_FROM = 14  # ranks from here on are the shell (IO); below it the pure core
+SHELL_FROM = 16  # ranks from here on are the shell (IO); below it the pure core
 
 
 def _module_name(path: Path) -> str:
@@ -68,6 +72,27 @@ def _resolve(module: str, node: ast.ImportFrom, is_package: bool) -> list[str]:
         # "from . import a, b": each name is a module of that package
         return [".".join([*base, alias.name]) for alias in node.names]
     return [".".join(base)]
+
+
+def _private_imports() -> list[str]:
+    """``from .x import _name`` where ``x`` is another module: a private name crossing modules.
+    (Private *modules*, ``_checks`` or ``_kernels``, are the package's own and may be imported.)"""
+    found = []
+    for path in PACKAGE.rglob("*.py"):
+        module = _module_name(path)
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.ImportFrom) or (node.module is None and node.level == 0):
+                continue
+            targets = _resolve(module, node, path.name == "__init__.py")
+            if node.module is None or not targets or targets[0] == module:
+                continue  # "from . import a": modules, not names
+            if node.level == 0 and not node.module.startswith("fastsmartway"):
+                continue
+            for alias in node.names:
+                if alias.name.startswith("_") and not alias.name.startswith("__"):
+                    found.append(f"{module} imports {targets[0]}.{alias.name}")
+    return sorted(found)
 
 
 def _imports(top_level_only: bool) -> dict[str, set[str]]:
@@ -147,3 +172,23 @@ def test_the_check_sees_an_upward_import():
     assert "camera" in graph["describe"]
     assert "navigator" in graph["eval.runner"]
     assert _rank("navigator") > _rank("agent")
+
+
+def test_no_module_imports_another_modules_private_names():
+    """A private name (``_name``) stays in its module: the seam between modules is public."""
+    assert _private_imports() == []
+
+
+def test_the_private_import_check_sees_one(tmp_path):
+    """The check is not vacuous: a module importing ``describe._kernel_input`` is reported."""
+    package = tmp_path / "fastsmartway"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "describe.py").write_text("def _kernel_input(): pass\n")
+    (package / "clearance.py").write_text("from .describe import _kernel_input, scan_views\n")
+    (package / "cli.py").write_text("from . import _checks\nfrom ._checks import positive\n")
+    globals()["PACKAGE"] = package
+    try:
+        assert _private_imports() == ["clearance imports describe._kernel_input"]
+    finally:
+        globals()["PACKAGE"] = Path(fastsmartway.__file__).resolve().parent

@@ -178,6 +178,25 @@ def test_warmup_compiles_the_kernels_a_run_needs():
     assert check.stdout.split() == ["True", "True", "True"], check.stderr
 
 
+def test_warmup_without_the_simulator_compiles_every_robot_kernel():
+    """warmup(simulator=False), a robot's start-up: every describer and clearance kernel (the
+    corridor and the guard's scan included) has compiled code afterwards, none is left for the
+    first step; the simulator's are not touched."""
+    code = (
+        "import fastsmartway, numba\n"
+        "fastsmartway.warmup(simulator=False)\n"
+        "from fastsmartway import _kernels\n"
+        "from fastsmartway.sim import _kernels as sim_kernels\n"
+        "entry = ['scan_columns', 'frontal_bins', 'panorama_bins', 'corridor']\n"
+        "print(*[n for n in entry if not getattr(_kernels, n).signatures] or ['all'])\n"
+        "print(bool(sim_kernels.render.signatures))\n"
+    )
+    check = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+    )
+    assert check.stdout.split() == ["all", "False"], check.stderr
+
+
 def test_demo_run_twice_into_the_same_folder(tmp_path):
     """The demo replaces its own trace; it never appends to or interleaves with the previous one."""
     for _ in range(2):

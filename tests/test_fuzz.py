@@ -58,7 +58,7 @@ def test_parsers_raise_only_package_errors(text):
 trace_lines = st.lists(
     st.one_of(
         st.dictionaries(st.sampled_from(["type", "format", "record", "result"]), json_values).map(json.dumps),
-        st.just('{"type": "header", "format": "fastsmartway-trace/2"}'),
+        st.just('{"type": "header", "format": "fastsmartway-trace/3"}'),
         st.text(max_size=40),
     ),
     max_size=5,

@@ -214,7 +214,7 @@ class Crashing(SimulatorBackend):
 def test_evaluate_in_habitat_through_the_bridge_with_a_crash(scenes, monkeypatch):
     """Two episodes through the bridge; the bridge dies in the second: an error row, the first fine."""
     from fastsmartway import AgentConfig
-    from fastsmartway.cli import HabitatNavigatorFactory
+    from fastsmartway.cli import NavigatorFactory
 
     factory = HabitatFactory(str(scenes), python=sys.executable, backend="test_habitat:Crashing")
     import os
@@ -224,7 +224,7 @@ def test_evaluate_in_habitat_through_the_bridge_with_a_crash(scenes, monkeypatch
     )
     try:
         report = evaluate(r2r_episodes((5, 6)), factory,
-                          HabitatNavigatorFactory("random", AgentConfig(), {}), workers=1,
+                          NavigatorFactory("random", AgentConfig(), {}), workers=1,
                           progress=False)  # fmt: skip
     finally:
         factory.close()

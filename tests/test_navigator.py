@@ -133,7 +133,7 @@ def test_disambiguation_round_trip():
     )
     sensor, robot = changing_sensor(), RecordingRobot()
     result = navigator([], mllm=mllm, sensor=sensor, robot=robot).run(INSTRUCTION)
-    assert [r.phase for r in result.records] == ["initial", "step", "disambiguate", "step"]
+    assert [r.phase for r in result.records] == ["initial", "step", "disambiguation", "step"]
     assert [len(c) for c in sensor.calls] == [12, 3, 12, 3]
     assert result.records[1].command is None
     assert any("confused" in note for note in result.records[1].notes)

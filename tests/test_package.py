@@ -65,6 +65,8 @@ PUBLIC = [
     "RecordingMLLM",
     "ReplayMLLM",
     "ReplayMissError",
+    "ReplyReader",
+    "ReplyRules",
     "Report",
     "RequestRejectedError",
     "RetriesExhaustedError",

@@ -196,13 +196,16 @@ def test_prompt_fidelity_after_a_panorama_and_in_disambiguation():
 
 
 def test_dask_runs_equal_the_thread_run_row_by_row():
-    """A LocalCluster on 127.0.0.1 (no dashboard) through Client.get_executor(): the same rows."""
+    """A LocalCluster on 127.0.0.1 through Client.get_executor(): the same rows. Every port is
+    the system's choice (the scheduler's HTTP server binds one even without a dashboard, 8787
+    unless told otherwise), so the test runs beside anything else on the machine."""
     import distributed
 
     eps = [fake_env.episode(1, 2.5), fake_env.episode(2, 6.0, yaw_deg=90.0)]
     threads = evaluate(eps, fake_env.make_environment, fake_env.make_navigator, progress=False)
     cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)  # fmt: skip
+                                       host="127.0.0.1", scheduler_port=0,
+                                       dashboard_address="127.0.0.1:0")  # fmt: skip
     with cluster, distributed.Client(cluster) as client:
         dask = evaluate(eps, fake_env.make_environment, fake_env.make_navigator,
                         executor=client.get_executor(), progress=False)  # fmt: skip

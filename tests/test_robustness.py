@@ -90,16 +90,16 @@ def test_a_trace_is_never_overwritten(tmp_path):
 @pytest.mark.parametrize(
     ("content", "match"),
     [
-        (b'{"type": "header", "format": "fastsmartway-trace/2", "instr', None),
+        (b'{"type": "header", "format": "fastsmartway-trace/3", "instr', None),
         (b"\n", "empty"),
         (b"\xff\xfe\xfa\n", "not a JSON line"),
         (b"[" * 5000 + b"\n", "not a JSON line"),
         (
-            b'{"type": "header", "format": "fastsmartway-trace/2"}\n{"type": "step", "record": 5}\n',
+            b'{"type": "header", "format": "fastsmartway-trace/3"}\n{"type": "step", "record": 5}\n',
             "not a valid step line",
         ),
-        (b'{"type": "header", "format": "fastsmartway-trace/2"}\n{"type": "result"}\n', "unknown"),
-        (b'{"type": "header", "format": "other/1"}\n', "expected a fastsmartway-trace/2 header"),
+        (b'{"type": "header", "format": "fastsmartway-trace/3"}\n{"type": "result"}\n', "unknown"),
+        (b'{"type": "header", "format": "other/1"}\n', "expected a fastsmartway-trace/3 header"),
     ],
 )
 def test_read_trace_damage_is_a_trace_error_with_file_and_line(tmp_path, content, match):

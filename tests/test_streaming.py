@@ -29,7 +29,7 @@ from fastsmartway import (
     parse_initial,
     parse_step,
 )
-from fastsmartway.decisions import ReplyReader
+from fastsmartway.reader import ReplyReader
 from fastsmartway.testing import FixedSensor, RecordingRobot, make_view
 
 PROMPT = Prompt((Message("user", (TextPart("hello"),)),))

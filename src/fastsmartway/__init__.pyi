@@ -18,7 +18,6 @@ from .agent import (
     AgentConfig as AgentConfig,
     Clamp as Clamp,
     Failure as Failure,
-    Phase as Phase,
     State as State,
     Transition as Transition,
     transition as transition,
@@ -57,7 +56,6 @@ from .decisions import (
     parse_disambiguation as parse_disambiguation,
     parse_initial as parse_initial,
     parse_step as parse_step,
-    reply_keys as reply_keys,
     step_schema as step_schema,
 )
 from .describe import (
@@ -110,6 +108,11 @@ from .images import (
 from .navigator import (
     Navigator as Navigator,
 )
+from .phases import (
+    Phase as Phase,
+    ReplyRules as ReplyRules,
+    reply_keys as reply_keys,
+)
 from .protocols import (
     MLLM as MLLM,
     Command as Command,
@@ -126,6 +129,9 @@ from .protocols import (
     StreamingMLLM as StreamingMLLM,
     Tagger as Tagger,
     Usage as Usage,
+)
+from .reader import (
+    ReplyReader as ReplyReader,
 )
 from .records import (
     EpisodeResult as EpisodeResult,

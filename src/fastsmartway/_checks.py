@@ -6,6 +6,7 @@ Messages name the argument, what was expected and what came
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -16,11 +17,15 @@ from .errors import InvalidInputError
 
 __all__ = [
     "boolean",
+    "choice",
     "finite",
+    "in_range",
     "integer",
     "jpeg_or_rgb",
     "letters",
+    "loads_or_none",
     "non_negative",
+    "positive",
     "positive_int",
 ]
 
@@ -47,15 +52,48 @@ def non_negative(name: str, value: Any, unit: str = "metres") -> float:
     return number
 
 
-def integer(name: str, value: Any, low: int = 0) -> int:
-    """An int (not a bool) >= ``low``."""
+def integer(name: str, value: Any, low: int = 0, high: int | None = None) -> int:
+    """An int (not a bool) >= ``low`` (and <= ``high`` when given)."""
     if (
         isinstance(value, (bool, np.bool_))
         or not isinstance(value, (int, np.integer))
         or value < low
+        or (high is not None and value > high)
     ):
-        raise InvalidInputError(f"{name}: expected an integer >= {low}, got {value!r}")
+        expected = f"an integer >= {low}" if high is None else f"an integer in {low}..{high}"
+        raise InvalidInputError(f"{name}: expected {expected}, got {value!r}")
     return int(value)
+
+
+def positive(name: str, value: Any, unit: str = "seconds") -> float:
+    """A finite number > 0 (a timeout, a rate)."""
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, _REALS)
+        or not math.isfinite(float(value))
+        or not float(value) > 0.0
+    ):
+        raise InvalidInputError(f"{name}: expected finite {unit} > 0, got {value!r}")
+    return float(value)
+
+
+def in_range(name: str, value: Any, low: float, high: float) -> float:
+    """A real number in ``[low, high]``."""
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, _REALS)
+        or not low <= float(value) <= high
+    ):
+        raise InvalidInputError(f"{name}: expected a number in [{low:g}, {high:g}], got {value!r}")
+    return float(value)
+
+
+def choice(name: str, value: Any, options: tuple[str, ...]) -> str:
+    """One of ``options``."""
+    if not isinstance(value, str) or value not in options:
+        listed = ", ".join(repr(o) for o in options[:-1]) + f" or {options[-1]!r}"
+        raise InvalidInputError(f"{name}: expected {listed}, got {value!r}")
+    return value
 
 
 def positive_int(name: str, value: Any) -> int:
@@ -115,3 +153,11 @@ def jpeg_or_rgb(name: str, value: Any) -> npt.NDArray[np.uint8] | bytes:
     image: npt.NDArray[np.uint8] = value.view()
     image.flags.writeable = False
     return image
+
+
+def loads_or_none(raw: str) -> Any:
+    """``raw`` decoded as JSON, or None when it is not JSON (or nests past the recursion limit)."""
+    try:
+        return json.loads(raw)
+    except (ValueError, RecursionError):
+        return None

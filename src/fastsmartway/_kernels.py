@@ -205,8 +205,9 @@ def scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range):
 
 
 @njit(cache=True, nogil=True)
-def frontal_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, crop, span, n_bins):
-    """Mean and minimum column distance of each frontal bin, right to left.
+def frontal_bins(azimuth, distance, offset, crop, span, n_bins):
+    """Mean and minimum column distance of each frontal bin, right to left, from the columns of
+    :func:`scan_columns` (``offset``: each column's angle off its own view's axis, radians).
 
     Bin ``k`` covers azimuths ``[-span + k*w, -span + (k+1)*w)`` with
     ``w = 2*span/n_bins``; the last bin also holds ``+span``. Only columns
@@ -218,24 +219,20 @@ def frontal_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, c
     counts = np.zeros(n_bins, np.int64)
     mins = np.full(n_bins, np.inf)
     bin_width = 2.0 * span / n_bins
-    for i in range(len(depths)):
-        table = tables[i]
-        yaw = wrap_rad(params[i][6])
-        values = _view_distances(depths[i], table, params[i], bottom_half, min_h, max_h, max_range)
-        for u in range(values.shape[0]):
-            value = values[u]
-            if math.isnan(value) or abs(table[0, u]) > crop:
-                continue
-            a = _azimuth(yaw, table[0, u])
-            if a < -span or a > span:
-                continue
-            k = math.floor((a + span) / bin_width)
-            if k >= n_bins:  # the left edge +span belongs to the leftmost bin
-                k = n_bins - 1
-            sums[k] += value
-            counts[k] += 1
-            if value < mins[k]:
-                mins[k] = value
+    for u in range(distance.shape[0]):
+        value = distance[u]
+        if math.isnan(value) or abs(offset[u]) > crop:
+            continue
+        a = azimuth[u]
+        if a < -span or a > span:
+            continue
+        k = math.floor((a + span) / bin_width)
+        if k >= n_bins:  # the left edge +span belongs to the leftmost bin
+            k = n_bins - 1
+        sums[k] += value
+        counts[k] += 1
+        if value < mins[k]:
+            mins[k] = value
     return _means(sums, counts, mins)
 
 
@@ -251,19 +248,18 @@ def _means(sums, counts, mins):
 
 
 @njit(cache=True, nogil=True)
-def panorama_bins(depths, tables, params, bottom_half, min_h, max_h, max_range, half_width):
-    """Mean and minimum column distance of each view, over its columns within
+def panorama_bins(distance, offset, starts, half_width):
+    """Mean and minimum column distance of each view (view ``i``'s columns are
+    ``starts[i]:starts[i + 1]`` of :func:`scan_columns`), over its columns within
     ``half_width`` of the view's yaw; NaN where none has data."""
-    n_views = len(depths)
+    n_views = starts.shape[0] - 1
     sums = np.zeros(n_views, np.float64)
     counts = np.zeros(n_views, np.int64)
     mins = np.full(n_views, np.inf)
     for i in range(n_views):
-        table = tables[i]
-        values = _view_distances(depths[i], table, params[i], bottom_half, min_h, max_h, max_range)
-        for u in range(values.shape[0]):
-            value = values[u]
-            if math.isnan(value) or abs(table[0, u]) > half_width:
+        for u in range(starts[i], starts[i + 1]):
+            value = distance[u]
+            if math.isnan(value) or abs(offset[u]) > half_width:
                 continue
             sums[i] += value
             counts[i] += 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .clearance import warm_clearance
 from .describe import DescriberConfig, warm_kernels
 
 __all__ = ["warmup"]
@@ -21,6 +22,7 @@ def warmup(config: DescriberConfig | None = None, *, simulator: bool = True) -> 
         InvalidInputError: ``config`` is not a DescriberConfig.
     """
     warm_kernels(config)
+    warm_clearance(config)  # a robot's first step clamps and guards: no compile on the robot
     from .eval import metrics
 
     metrics.ndtw([(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)])

@@ -9,7 +9,6 @@ No IO, no clock, no randomness: it is tested as a table of cases.
 from __future__ import annotations
 
 import dataclasses
-import enum
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -18,15 +17,12 @@ from . import _checks
 from .actions import ACTION_OPTIONS, OPTIONS
 from .camera import wrap_deg
 from .clearance import ObstacleScan, corridor_clearance
-from .decisions import (
-    DisambiguationDecision,
-    InitialDecision,
-    StepDecision,
-    UpdatedHistory,
-)
+from .decisions import StepDecision, UpdatedHistory
 from .describe import DescriberConfig, SpatialDescription
 from .errors import InvalidInputError
+from .phases import PHASES, Decision, Phase, ReplyRules, spec_of
 from .protocols import Command, Move, Stop
+from .render import DisambiguationContext, InitialContext, Observation, StepContext
 
 __all__ = [
     "AgentConfig",
@@ -39,19 +35,10 @@ __all__ = [
     "initial_state",
     "merge_progress",
     "observe_objects",
+    "prompt_context",
+    "settled_history",
     "transition",
 ]
-
-Decision = InitialDecision | StepDecision | DisambiguationDecision
-
-
-class Phase(str, enum.Enum):
-    """What the next decision is about."""
-
-    INITIAL = "initial"
-    STEP = "step"
-    DISAMBIGUATE = "disambiguate"
-    DONE = "done"
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,6 +153,12 @@ class AgentConfig:
                 f"AgentConfig.reply_profile: expected 'paper' or 'lean', got {self.reply_profile!r}"
             )
 
+    def reply_rules(self, phase: Phase, n_images: int) -> ReplyRules:
+        """What a reply of ``phase`` is judged against, ``n_images`` images having been shown
+        (the reply profile applies where the phase table says it does)."""
+        lean = self.reply_profile == "lean" and PHASES[phase].profiled
+        return ReplyRules(n_images, self.options, self.fpbr, self.disambiguation, lean)
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready settings (for trace headers)."""
         out: dict[str, Any] = {}
@@ -253,6 +246,38 @@ def observe_objects(state: State, tags: Sequence[Sequence[str]], limit: int) -> 
     return dataclasses.replace(state, observed_objects=kept)
 
 
+def prompt_context(
+    instruction: str, observation: Observation, state: State, c: AgentConfig
+) -> InitialContext | StepContext | DisambiguationContext:
+    """The prompt context of the state's phase: what the template is given (the carried
+    history, the previous decision, the switches of ``c``)."""
+    common = {
+        "fpbr": c.fpbr,
+        "disambiguation": c.disambiguation,
+        "clamped": c.motion_profile == "safe",
+    }
+    if state.phase is Phase.INITIAL:
+        return InitialContext(instruction, observation, **common)
+    if state.phase is Phase.DISAMBIGUATION:
+        return DisambiguationContext(
+            instruction, observation, history=state.history,
+            previous_thought=state.previous_thought, **common,  # why the model was confused
+        )  # fmt: skip
+    return StepContext(
+        instruction=instruction,
+        observation=observation,
+        history=state.history,
+        observed_objects=state.observed_objects,
+        previous_selected_image=state.previous_selected_image,
+        previous_thought=state.previous_thought,
+        previous_prediction=state.previous_prediction if c.fpbr else None,
+        options=c.options,
+        step_index=state.decisions,  # the paper's t: the initial panorama is t = 0
+        profile=c.reply_profile,
+        **common,
+    )
+
+
 def _forward(
     requested_m: float, heading_deg: float, obstacles: ObstacleScan | None, config: AgentConfig
 ) -> tuple[float, tuple[Clamp, ...]]:
@@ -319,6 +344,16 @@ def merge_progress(previous: UpdatedHistory | None, update: UpdatedHistory) -> U
     )
 
 
+def settled_history(state: State, decision: Decision, config: AgentConfig) -> UpdatedHistory:
+    """The history carried after ``decision``: the reply's own, or, under the lean profile in a
+    phase it applies to, the carried subgoals with the statuses the reply changed."""
+    spec = spec_of(decision)
+    history = spec.history(decision)
+    if config.reply_profile == "lean" and spec.profiled:
+        history = merge_progress(state.history, history)
+    return history
+
+
 def _after_decision(state: State, config: AgentConfig, **changes: Any) -> State:
     decisions = state.decisions + 1
     state = dataclasses.replace(state, decisions=decisions, consecutive_failures=0, **changes)
@@ -343,7 +378,7 @@ def transition(
     Args:
         state: the state the decision was asked in (not DONE).
         description: the spatial description of the views shown: a panorama
-            in INITIAL and DISAMBIGUATE, the frontal description in STEP.
+            in INITIAL and DISAMBIGUATION, the frontal description in STEP.
         outcome: the parsed decision of the state's phase, or a Failure.
         config: the agent's settings.
         obstacles: the per-column obstacles of the same views
@@ -376,17 +411,13 @@ def transition(
             None,
             notes=(f"failure ({outcome.kind}); no motion this step",),
         )
-    expected = {
-        Phase.INITIAL: InitialDecision,
-        Phase.DISAMBIGUATE: DisambiguationDecision,
-        Phase.STEP: StepDecision,
-    }
-    if not isinstance(outcome, expected[state.phase]):
+    spec = PHASES[state.phase]
+    if type(outcome) is not spec.decision_type:
         raise InvalidInputError(
-            f"outcome: expected a {expected[state.phase].__name__} in phase {state.phase.value}, "
+            f"outcome: expected a {spec.decision_type.__name__} in phase {spec.name}, "
             f"got {type(outcome).__name__}"
         )
-    if isinstance(outcome, (InitialDecision, DisambiguationDecision)):
+    if spec.panorama:
         return _panorama(state, description, outcome, config, obstacles)
     assert isinstance(outcome, StepDecision)
     return _step(state, description, outcome, config, obstacles)
@@ -395,7 +426,7 @@ def transition(
 def _panorama(
     state: State,
     description: SpatialDescription,
-    decision: InitialDecision | DisambiguationDecision,
+    decision: Decision,
     config: AgentConfig,
     obstacles: ObstacleScan | None,
 ) -> Transition:
@@ -407,18 +438,11 @@ def _panorama(
         )
     turn = wrap_deg(config.panorama_yaws_deg[index])
     forward, clamps = _forward(decision.safe_distance, turn, obstacles, config)
-    if isinstance(decision, InitialDecision):
-        history = UpdatedHistory(
-            trajectory_summary=decision.trajectory_summary,
-            instruction_progress=decision.instruction_progress,
-        )
-    else:
-        history = decision.updated_history
     state = _after_decision(
         state,
         config,
         phase=Phase.STEP,
-        history=history,
+        history=settled_history(state, decision, config),
         # a panorama's image number means nothing among the next step's three frontal
         # images: the robot turned to face it, so the next prompt says "none"
         previous_selected_image=None,
@@ -437,11 +461,8 @@ def _step(
     obstacles: ObstacleScan | None,
 ) -> Transition:
     notes: list[str] = []
-    history = decision.updated_history
-    if config.reply_profile == "lean":
-        history = merge_progress(state.history, history)
     carried = {
-        "history": history,
+        "history": settled_history(state, decision, config),
         "previous_selected_image": decision.selected_image,
         "previous_thought": decision.thought,
         "previous_prediction": decision.prediction,
@@ -452,7 +473,7 @@ def _step(
             state = _after_decision(
                 state,
                 config,
-                phase=Phase.DISAMBIGUATE,
+                phase=Phase.DISAMBIGUATION,
                 disambiguations_used=state.disambiguations_used + 1,
                 **carried,
             )

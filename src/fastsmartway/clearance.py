@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from . import _checks, _kernels
 from .camera import View, wrap_deg
-from .describe import DescriberConfig, _check_config, _kernel_input
+from .describe import DescriberConfig, ViewsScan, scan_views
 from .errors import InvalidInputError
 
 __all__ = [
@@ -31,13 +31,13 @@ __all__ = [
     "ObstacleScan",
     "corridor_clearance",
     "merge_scans",
+    "obstacles_of",
     "remember_obstacles",
     "scan_obstacles",
+    "warm_clearance",
 ]
 
 CorridorStatus = Literal["obstacle", "range", "uncovered", "no_data"]
-
-_DEFAULT_CONFIG = DescriberConfig()
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -129,14 +129,17 @@ def scan_obstacles(views: Sequence[View], config: DescriberConfig | None = None)
             without depth, a camera too low for the obstacle band, or
             ``config`` is not a DescriberConfig.
     """
-    config = _DEFAULT_CONFIG if config is None else _check_config(config)
-    depths, tables, params = _kernel_input(views, "views", config)
-    azimuth, distance = _kernels.scan_columns(depths, tables, params, *config._scan_args)
-    spacing = max(
-        (float(np.max(np.abs(np.diff(t[0])))) if t.shape[1] > 1 else math.pi for t in tables),
-        default=math.pi,
+    return obstacles_of(scan_views(views, config))
+
+
+def obstacles_of(scan: ViewsScan) -> ObstacleScan:
+    """:func:`scan_obstacles` of views already scanned (the scan the describer used)."""
+    return ObstacleScan(
+        np.degrees(scan.azimuth_rad),
+        scan.distance_m,
+        scan.column_spacing_deg,
+        scan.config.max_range_m,
     )
-    return ObstacleScan(np.degrees(azimuth), distance, math.degrees(spacing), config.max_range_m)
 
 
 def remember_obstacles(
@@ -353,7 +356,11 @@ class MotionGuard:
             )
         for name in ("safety_margin_m", "side_margin_m", "stop_within_m"):
             _checks.non_negative(f"MotionGuard.{name}", getattr(self, name))
-        _check_config(self.describer)
+        if not isinstance(self.describer, DescriberConfig):
+            raise InvalidInputError(
+                "MotionGuard.describer: expected a DescriberConfig, "
+                f"got {type(self.describer).__name__}"
+            )
 
     def check(
         self,
@@ -389,3 +396,16 @@ class MotionGuard:
         allowed = min(remaining, limit.free_m)
         stop = remaining > self.stop_within_m and allowed < self.stop_within_m
         return GuardDecision(stop, 0.0 if stop else allowed, limit)
+
+
+def warm_clearance(config: DescriberConfig | None = None) -> None:
+    """Compile the clearance's kernels (the corridor and the column scan the motion guard uses),
+    or load them from numba's disk cache. :func:`fastsmartway.warmup` calls it."""
+    from .camera import Intrinsics
+
+    intrinsics = Intrinsics.from_hfov(4, 4, 90.0)
+    depth = np.ones((4, 4), np.float32)
+    frames = [View(depth=depth, intrinsics=intrinsics, yaw_deg=yaw) for yaw in (30.0, 0.0, -30.0)]
+    config = DescriberConfig() if config is None else config
+    corridor_clearance(scan_obstacles(frames, config), 0.0)
+    MotionGuard(describer=config).check(1.0, frames[1], 0.0)

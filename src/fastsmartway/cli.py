@@ -75,13 +75,7 @@ def _mllm_flags(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="fastsmartway",
-        description="Fast-SmartWay: zero-shot VLN from three frontal RGB-D views.",
-    )
-    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+def _demo_parser(commands: Any) -> None:
     demo = commands.add_parser("demo", help="run one procedural episode and draw its map")
     demo.add_argument("--seed", type=int, default=0, help="scene and episode seed (default 0)")
     demo.add_argument(
@@ -90,6 +84,8 @@ def _parser() -> argparse.ArgumentParser:
     _mllm_flags(demo)
     _agent_flags(demo)
 
+
+def _eval_parser(commands: Any) -> None:
     ev = commands.add_parser("eval", help="evaluate on N procedural episodes")
     ev.add_argument(
         "--episodes", type=int, help="number of episodes (default 20 procedural; all of R2R-CE)"
@@ -139,6 +135,8 @@ def _parser() -> argparse.ArgumentParser:
     _mllm_flags(ev)
     _agent_flags(ev)
 
+
+def _describe_parser(commands: Any) -> None:
     de = commands.add_parser(
         "describe", help="spatial sentences from depth images (.npy or 16-bit .png)"
     )
@@ -173,6 +171,8 @@ def _parser() -> argparse.ArgumentParser:
         help="one sentence per image instead of the five frontal ones",
     )
 
+
+def _prompt_parser(commands: Any) -> None:
     pr = commands.add_parser(
         "prompt", help="print the prompt of a phase for a procedural start state"
     )
@@ -195,6 +195,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     _agent_flags(pr)
 
+
+def _robot_parsers(commands: Any) -> None:
     hc = commands.add_parser(
         "habitat-check", help="verify the habitat adapter's conventions on your habitat install"
     )
@@ -219,6 +221,15 @@ def _parser() -> argparse.ArgumentParser:
     _mllm_flags(st)
     _agent_flags(st)
 
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="fastsmartway",
+        description="Fast-SmartWay: zero-shot VLN from three frontal RGB-D views.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_demo_parser, _eval_parser, _describe_parser, _prompt_parser, _robot_parsers):
+        add(commands)
     commands.add_parser(
         "warmup",
         help="compile every numba kernel once into numba's cache (for images, CI, worker pools)",
@@ -252,7 +263,13 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 class NavigatorFactory:
-    """Builds a Navigator for a procedural environment (picklable, for process pools)."""
+    """Builds a Navigator for an environment (picklable, for process pools).
+
+    The built-in simulator's environment (it has a ``simulator``) drives the navigator with
+    its world as sensor and robot and tags with the ground truth; any other environment
+    (habitat) is its own sensor and robot, tagged by the MLLM when a real one answers.
+    ``mllm`` is ``"oracle"`` (the built-in simulator only), ``"random"`` or ``"openai"``.
+    """
 
     def __init__(self, mllm: str, config: Any, openai: dict[str, Any]) -> None:
         self.mllm, self.config, self.openai = mllm, config, openai
@@ -261,17 +278,29 @@ class NavigatorFactory:
         from .navigator import Navigator
         from .sim import GroundTruthTagger, OracleMLLM, RandomMLLM
 
-        world = env.simulator
+        world = getattr(env, "simulator", None)
+        episode = (world or env).episode
+        model: Any
         if self.mllm == "oracle":
-            model: Any = OracleMLLM(world)
+            if world is None:
+                raise CommandError("the oracle reads the built-in simulator's map: not this one")
+            model = OracleMLLM(world)
         elif self.mllm == "random":
             # CRC32, not hash(): string hashing is salted per process, so runs would differ
-            model = RandomMLLM(seed=zlib.crc32(str(world.episode.episode_id).encode()))
+            model = RandomMLLM(seed=zlib.crc32(str(episode.episode_id).encode()))
         else:
             from .client import OpenAIChat
 
             model = OpenAIChat.from_env(**self.openai)
-        return Navigator(model, world, world, tagger=GroundTruthTagger(world), config=self.config)
+        tagger: Any = None
+        if world is not None:
+            tagger = GroundTruthTagger(world)
+        elif self.mllm == "openai":
+            from .tagger import MLLMTagger
+
+            tagger = MLLMTagger(model)
+        body = env if world is None else world
+        return Navigator(model, body, body, tagger=tagger, config=self.config)
 
 
 def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
@@ -300,11 +329,40 @@ def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
     return choice, openai
 
 
-def _demo(args: argparse.Namespace) -> int:
-    from .episode import habitat_to_world
-    from .eval import metrics
-    from .navigator import Navigator
+def _print_step(record: Any) -> None:
     from .records import command_to_json
+
+    print(f"[step {record.index}] {record.phase}")
+    for sentence in record.sentences:
+        print(f"  {sentence}")
+    if record.decision is not None:
+        d = record.decision.to_json_dict()
+        option = d.get("Action Option", f"image {d.get('Selected Image')}")
+        degree = f" {d['Degree']} deg" if d.get("Degree") is not None else ""
+        print(
+            f"  decision: {option}{degree}, safe distance {d.get('Safe Distance')} m — {d.get('Thought', '')}"
+        )
+    if record.failure:
+        print(f"  failure: {record.failure}")
+    for clamp in record.clamps:
+        print(f"  clamp: {clamp.reason}: {clamp.requested_m:.2f} -> {clamp.allowed_m:.2f} m")
+    for note in record.notes:
+        print(f"  note: {note}")
+    if record.command is not None:
+        print(f"  command: {json.dumps(command_to_json(record.command))}")
+    t = record.timings
+    print(
+        f"  timings: perception {t.perception * 1e3:.1f} ms, describe {t.describe * 1e3:.1f} ms, "
+        f"prompt {t.prompt * 1e3:.1f} ms, inference {t.inference * 1e3:.1f} ms, total {t.total * 1e3:.1f} ms"
+    )
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from ._warmup import warmup
+    from .episode import habitat_to_world
+    from .eval.runner import score_episode
+    from .eval.scoring import Scoring
+    from .navigator import Navigator
     from .sim import ProceduralEnvironment, draw_map, generate_episode, generate_scene
 
     config = _config(args)  # bad settings fail before anything is printed or written
@@ -324,53 +382,21 @@ def _demo(args: argparse.Namespace) -> int:
         f"MLLM: {type(navigator.mllm).__name__}; FPBR {'on' if config.fpbr else 'off'}, "
         f"Disambiguation {'on' if config.disambiguation else 'off'}\n"
     )
-    from ._warmup import warmup
-
     warmup(config.describer)  # so that the timings printed below are not the JIT compile
-    positions = [env.position()]
     trace = out / "trace.jsonl"
     trace.unlink(missing_ok=True)  # the demo replaces its own previous output (docs/simulator.md)
     navigator.reset(episode.instruction, trace_path=trace)
     while not navigator.done:
-        record = navigator.step()
-        positions.append(env.position())
-        print(f"[step {record.index}] {record.phase}")
-        for sentence in record.sentences:
-            print(f"  {sentence}")
-        if record.decision is not None:
-            d = record.decision.to_json_dict()
-            option = d.get("Action Option", f"image {d.get('Selected Image')}")
-            degree = f" {d['Degree']} deg" if d.get("Degree") is not None else ""
-            print(
-                f"  decision: {option}{degree}, safe distance {d.get('Safe Distance')} m — {d.get('Thought', '')}"
-            )
-        if record.failure:
-            print(f"  failure: {record.failure}")
-        for clamp in record.clamps:
-            print(f"  clamp: {clamp.reason}: {clamp.requested_m:.2f} -> {clamp.allowed_m:.2f} m")
-        for note in record.notes:
-            print(f"  note: {note}")
-        if record.command is not None:
-            print(f"  command: {json.dumps(command_to_json(record.command))}")
-        t = record.timings
-        print(
-            f"  timings: perception {t.perception * 1e3:.1f} ms, describe {t.describe * 1e3:.1f} ms, "
-            f"prompt {t.prompt * 1e3:.1f} ms, inference {t.inference * 1e3:.1f} ms, total {t.total * 1e3:.1f} ms"
-        )
+        _print_step(navigator.step())
     result = navigator.result()
     navigator.close()
-    positions = env.path()  # the dense path (every 0.25 m), as the metrics use it
-    world = env.simulator
-    assert world is not None
-    measure = env.geodesic_distance
-    ne = metrics.navigation_error(positions[-1], episode.goal_position, measure)
-    sr = metrics.success(ne, result.stop_called)
-    tl = metrics.path_length(positions)
-    d0 = episode.geodesic_distance or 0.0
+    positions = env.path()  # the dense path (every 0.25 m), as the evaluation scores it
+    # the evaluation's own scoring of the episode, under its default rule (VLN-CE's)
+    m = score_episode(episode, env, positions, result.stop_called, Scoring.make("vlnce"))
     print(
-        f"\nDone: {result.done_reason}. NE {ne:.2f} m, SR {sr:.0f}, SPL {metrics.spl(sr, d0, tl):.2f}, "
-        f"nDTW {metrics.ndtw(positions, episode.gt_locations or episode.reference_path):.2f}, TL {tl:.2f} m, "
-        f"OSR {metrics.oracle_success(positions, episode.goal_position, measure):.0f}"
+        f"\nDone: {result.done_reason}. NE {m['navigation_error']:.2f} m, SR {m['success']:.0f}, "
+        f"SPL {m['spl']:.2f}, nDTW {m['ndtw']:.2f}, TL {m['path_length']:.2f} m, "
+        f"OSR {m['oracle_success']:.0f}"
     )
     agent = [habitat_to_world(p)[:2] for p in positions]
     draw_map(scene, out / "map.png", episode=episode, agent_path=agent)
@@ -434,27 +460,6 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-class HabitatNavigatorFactory:
-    """Builds a Navigator for a habitat environment (picklable): random or a real MLLM."""
-
-    def __init__(self, mllm: str, config: Any, openai: dict[str, Any]) -> None:
-        self.mllm, self.config, self.openai = mllm, config, openai
-
-    def __call__(self, env: Any) -> Any:
-        from .navigator import Navigator
-
-        if self.mllm == "random":
-            from .sim import RandomMLLM
-
-            model: Any = RandomMLLM(seed=zlib.crc32(str(env.episode.episode_id).encode()))
-            return Navigator(model, env, env, config=self.config)
-        from .client import OpenAIChat
-        from .tagger import MLLMTagger
-
-        model = OpenAIChat.from_env(**self.openai)
-        return Navigator(model, env, env, tagger=MLLMTagger(model), config=self.config)
-
-
 def _habitat_episodes(args: argparse.Namespace) -> Any:
     from .eval.r2r import load_r2r_ce
     from .habitat import opennav100_ids
@@ -485,7 +490,7 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
             "pass --mllm random"
         )
     factory = HabitatFactory(args.scenes, python=args.habitat_python, backend=args.habitat_backend)
-    return episodes, factory, HabitatNavigatorFactory(choice, config, openai), choice, openai
+    return episodes, factory, NavigatorFactory(choice, config, openai), choice, openai
 
 
 def _stretch(args: argparse.Namespace) -> int:
@@ -694,28 +699,24 @@ def _describe(args: argparse.Namespace) -> int:
     return 0
 
 
-def _prompt(args: argparse.Namespace) -> int:
+def _prompt_start(args: argparse.Namespace, config: Any) -> tuple[Any, Any, Any]:
+    """The procedural start state of the asked phase: episode, observation and agent state."""
+    import dataclasses
+
+    from .agent import State
     from .decisions import Subgoal, UpdatedHistory
     from .describe import describe_frontal, describe_panorama
-    from .render import (
-        DisambiguationContext,
-        InitialContext,
-        Observation,
-        PromptLibrary,
-        StepContext,
-    )
+    from .phases import PHASES, Phase, phase_named
+    from .render import Observation
     from .sim import GroundTruthTagger, Simulator, generate_episode, generate_scene
 
-    config = _config(args)
     scene = generate_scene(args.seed)
     episode = generate_episode(scene, args.seed)
     world = Simulator(scene)
     world.reset(episode)
-    library = PromptLibrary(template_dir=args.templates, order=args.order)
-    panorama = args.phase != "step"
-    yaws = config.panorama_yaws_deg if panorama else config.frontal_yaws_deg
-    views = world.observe(yaws)
-    description = describe_panorama(views) if panorama else describe_frontal(views)
+    spec = PHASES[phase_named(args.phase)]
+    views = world.observe(config.panorama_yaws_deg if spec.panorama else config.frontal_yaws_deg)
+    description = (describe_panorama if spec.panorama else describe_frontal)(views)
     images = [v.rgb for v in views if v.rgb is not None]
     observation = Observation.from_views(views, description, GroundTruthTagger(world).tag(images))
     history = UpdatedHistory(
@@ -727,17 +728,21 @@ def _prompt(args: argparse.Namespace) -> int:
             for i, s in enumerate(episode.instruction.rstrip(".").split(". "))
         ),
     )
-    flags = {"fpbr": config.fpbr, "disambiguation": config.disambiguation}
-    if args.phase == "initial":
-        prompt = library.render_initial(InitialContext(episode.instruction, observation, **flags))
-    elif args.phase == "disambiguation":
-        prompt = library.render_disambiguation(
-            DisambiguationContext(episode.instruction, observation, history, **flags)
-        )
-    else:
-        prompt = library.render_step(
-            StepContext(episode.instruction, observation, history=history, **flags)
-        )
+    state = State(phase=spec.phase)
+    if spec.phase is not Phase.INITIAL:
+        state = dataclasses.replace(state, decisions=1, history=history)
+    return episode, observation, state
+
+
+def _prompt(args: argparse.Namespace) -> int:
+    from .agent import prompt_context
+    from .render import PromptLibrary
+
+    config = _config(args)
+    library = PromptLibrary(template_dir=args.templates, order=args.order)
+    episode, observation, state = _prompt_start(args, config)
+    # the navigator's own context builder: the reply and motion profiles shape the prompt
+    prompt = library.render(prompt_context(episode.instruction, observation, state, config))
     if args.tokens:
         from .tokens import count_prompt_tokens
 

@@ -9,45 +9,35 @@ server's body that reaches an exception is redacted.
 
 from __future__ import annotations
 
-import base64
-import email.utils
-import json
 import logging
-import math
 import os
 import random
-import re
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import httpx
 
-from .chat import ImagePart, Prompt, TextPart
-from .decisions import _loads_or_none
+from . import _checks, wire
+from .chat import Prompt
 from .errors import (
-    AuthenticationError,
     BadResponseError,
     InvalidInputError,
     MLLMConnectionError,
     MLLMError,
     MLLMTimeoutError,
     RateLimitError,
-    RequestRejectedError,
     RetriesExhaustedError,
     ServerError,
 )
-from .images import encode_jpeg
 from .protocols import Completion, Usage
+from .wire import Detail, Redactor, RequestSettings, ResponseFormat
 
 __all__ = ["ENVIRONMENT", "OpenAIChat", "RetryPolicy"]
 
 log = logging.getLogger("fastsmartway.client")
-
-ResponseFormat = Literal["json_schema", "json_object", "none"]
-Detail = Literal["low", "high", "auto"]
 
 ENVIRONMENT = {
     "FASTSMARTWAY_MODEL": "model name (for Azure: the deployment name)",
@@ -65,42 +55,31 @@ ENVIRONMENT = {
 """The environment variables :meth:`OpenAIChat.from_env` reads, and what each means."""
 
 DEFAULT_AZURE_API_VERSION = "2024-10-21"
-_RETRY_STATUS = {408, 409, 429}
-_KEY_PATTERN = re.compile(r"(sk-[A-Za-z0-9_\-]{6,})|(Bearer\s+\S+)")
-
-
-def _first_message(data: Any) -> dict[str, Any] | None:
-    try:
-        message = data["choices"][0]["message"]
-    except (KeyError, IndexError, TypeError):
-        return None
-    return message if isinstance(message, dict) else None
-
-
-def _usage_of(reported: Any) -> Usage | None:
-    """A server's usage block as :class:`Usage`; None when absent or malformed (the reply still
-    counts, its usage does not)."""
-    if not isinstance(reported, dict):
-        return None
-    try:
-        prompt_tokens = int(reported.get("prompt_tokens") or 0)
-        completion_tokens = int(reported.get("completion_tokens") or 0)
-        total = int(reported.get("total_tokens") or prompt_tokens + completion_tokens)
-        details = reported.get("prompt_tokens_details")
-        cached = int(details.get("cached_tokens") or 0) if isinstance(details, dict) else 0
-        return Usage(prompt_tokens, completion_tokens, total, cached)
-    except (TypeError, ValueError, InvalidInputError):
-        return None
 
 
 class _SSEStream:
-    """An open streaming response: iterate for text deltas (server-sent events)."""
+    """An open streaming response: iterate for text deltas (server-sent events, decoded and
+    judged by :mod:`fastsmartway.wire`)."""
 
-    def __init__(self, client: OpenAIChat, manager: Any, response: httpx.Response, deadline: float):
-        self._client = client
+    def __init__(
+        self,
+        manager: Any,
+        response: httpx.Response,
+        deadline: float,
+        settings: RequestSettings,
+        redact: Redactor,
+        url: str,
+        limits: tuple[float, int],
+        on_finished: Callable[[Completion], Any],
+    ) -> None:
         self._manager = manager
         self._response = response
         self._deadline = deadline
+        self._settings = settings
+        self._redact = redact
+        self._url = url
+        self._timeout_s, self._max_bytes = limits
+        self._on_finished = on_finished
         self._parts: list[str] = []
         self._completion: Completion | None = None
         self._started = False
@@ -110,78 +89,62 @@ class _SSEStream:
         if self._started:
             raise MLLMError("a reply stream can be iterated once")
         self._started = True
-        client = self._client
-        finish: Any = None
-        model: Any = None
+        last = wire.StreamEvent()
+        model: str | None = None
         usage: Usage | None = None
-        done = False
-        size = 0
+        finish: str | None = None
         try:
-            for line in self._response.iter_lines():
-                if time.monotonic() > self._deadline:
-                    raise MLLMTimeoutError(
-                        f"the stream from {client.url} took longer than timeout_s="
-                        f"{client.timeout_s:g} s"
-                    )
-                size += len(line)
-                if size > client.max_response_bytes:
-                    raise BadResponseError(
-                        f"the stream from {client.url} is over max_response_bytes="
-                        f"{client.max_response_bytes}; read no further"
-                    )
-                if not line.startswith("data:"):
-                    continue  # comments, event names, keep-alives
-                data = line[5:].strip()
-                if data == "[DONE]":
-                    done = True
+            for event in self._events():
+                model, usage = event.model or model, event.usage or usage
+                finish = event.finish or finish
+                last = event
+                if event.done:
                     break
-                chunk = _loads_or_none(data)
-                if not isinstance(chunk, dict):
-                    raise BadResponseError(f"a stream event is not JSON: {client._excerpt(data)!r}")
-                if "error" in chunk:
-                    detail = chunk["error"]
-                    message = detail.get("message") if isinstance(detail, dict) else detail
-                    raise ServerError(
-                        f"the stream from {client.url} sent an error: {client._excerpt(str(message))}"
-                    )
-                model = chunk.get("model") or model
-                usage = _usage_of(chunk.get("usage")) or usage
-                choices = chunk.get("choices")
-                if isinstance(choices, list) and choices and isinstance(choices[0], dict):
-                    choice = choices[0]
-                    finish = choice.get("finish_reason") or finish
-                    delta = choice.get("delta")
-                    text = delta.get("content") if isinstance(delta, dict) else None
-                    if isinstance(text, str) and text:
-                        self._parts.append(text)
-                        yield text
+                if event.text:
+                    self._parts.append(event.text)
+                    yield event.text
         except httpx.TimeoutException as err:
             raise MLLMTimeoutError(
-                f"the stream from {client.url} stalled after {len(''.join(self._parts))} "
+                f"the stream from {self._url} stalled after {len(''.join(self._parts))} "
                 f"characters ({type(err).__name__})"
             ) from None
         except httpx.TransportError as err:
             raise MLLMConnectionError(
-                f"the stream from {client.url} was cut off after "
+                f"the stream from {self._url} was cut off after "
                 f"{len(''.join(self._parts))} characters ({type(err).__name__})"
             ) from None
         finally:
             self.close()
-        if not done and finish is None:
+        if not last.done and finish is None:
             raise MLLMConnectionError(
-                f"the stream from {client.url} ended without finishing, after "
+                f"the stream from {self._url} ended without finishing, after "
                 f"{len(''.join(self._parts))} characters"
             )
-        text = "".join(self._parts)
-        if finish == "length":
-            raise BadResponseError(
-                f"the reply was cut off at max_tokens={client.max_tokens} (finish_reason 'length')"
-            )
-        if finish == "content_filter":
-            raise BadResponseError("the reply was withheld by the server's content filter")
-        if not text.strip():
-            raise BadResponseError(f"the stream carried no text (finish_reason={finish!r})")
-        self._completion = client._finished(client._redact_key(text), model, usage, finish)
+        self._completion = wire.stream_completion(
+            "".join(self._parts), model, usage, finish, self._settings, self._redact
+        )
+        self._on_finished(self._completion)
+
+    def _events(self) -> Iterator[wire.StreamEvent]:
+        decoder = wire.SSEDecoder()
+        size = 0
+        for line in self._response.iter_lines():
+            if time.monotonic() > self._deadline:
+                raise MLLMTimeoutError(
+                    f"the stream from {self._url} took longer than timeout_s={self._timeout_s:g} s"
+                )
+            size += len(line)
+            if size > self._max_bytes:
+                raise BadResponseError(
+                    f"the stream from {self._url} is over max_response_bytes={self._max_bytes}; "
+                    "read no further"
+                )
+            data = decoder.line(line)
+            if data is not None:
+                yield wire.stream_event(data, self._url, self._redact)
+        data = decoder.end()
+        if data is not None:
+            yield wire.stream_event(data, self._url, self._redact)
 
     @property
     def completion(self) -> Completion:
@@ -239,44 +202,15 @@ class RetryPolicy:
     jitter: float = 0.5
 
     def __post_init__(self) -> None:
-        if (
-            isinstance(self.max_retries, bool)
-            or not isinstance(self.max_retries, int)
-            or self.max_retries < 0
-        ):
-            raise InvalidInputError(
-                f"RetryPolicy.max_retries: expected an integer >= 0, got {self.max_retries!r}"
-            )
+        _checks.integer("RetryPolicy.max_retries", self.max_retries, 0)
         for name in ("base_delay_s", "max_delay_s", "max_retry_after_s"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise InvalidInputError(f"RetryPolicy.{name}: expected seconds >= 0, got {value!r}")
-        if not 0.0 <= self.jitter <= 1.0:
-            raise InvalidInputError(
-                f"RetryPolicy.jitter: expected a fraction in [0, 1], got {self.jitter!r}"
-            )
+            _checks.non_negative(f"RetryPolicy.{name}", getattr(self, name), "seconds")
+        _checks.in_range("RetryPolicy.jitter", self.jitter, 0.0, 1.0)
 
     def backoff(self, retry: int, rng: random.Random) -> float:
         """Seconds to wait before retry number ``retry`` (1-based), without a Retry-After."""
         delay = min(self.max_delay_s, self.base_delay_s * 2.0 ** (retry - 1))
         return delay * (1.0 - self.jitter * rng.random())
-
-
-def _retry_after(response: httpx.Response, now: float) -> float | None:
-    """Seconds the server asked to wait (Retry-After as seconds or an HTTP date), or None."""
-    value = response.headers.get("retry-after")
-    if value is None:
-        return None
-    value = value.strip()
-    try:
-        seconds = float(value)
-    except ValueError:
-        try:
-            when = email.utils.parsedate_to_datetime(value)
-        except (TypeError, ValueError):
-            return None
-        seconds = when.timestamp() - now
-    return max(0.0, seconds) if math.isfinite(seconds) else None
 
 
 class OpenAIChat:
@@ -290,7 +224,8 @@ class OpenAIChat:
         azure: Azure OpenAI mode: ``{base_url}/openai/deployments/{model}/chat/completions``
             with ``?api-version=`` and an ``api-key`` header.
         api_version: Azure's api-version.
-        temperature: sampling temperature (the paper: 0).
+        temperature: sampling temperature (0 by default, as Open-Nav runs; the paper does
+            not state one).
         max_tokens: completion token limit (sent as ``max_tokens``).
         seed: sent when given (OpenAI and vLLM honour it).
         response_format: ``"json_schema"`` (strict structured output from the
@@ -342,71 +277,26 @@ class OpenAIChat:
         rng: random.Random | None = None,
         stream: bool = False,
     ) -> None:
-        if not isinstance(model, str) or not model.strip():
-            raise InvalidInputError(f"model: expected a model (or deployment) name, got {model!r}")
+        self.settings = RequestSettings(
+            model, azure, temperature, max_tokens, seed, response_format, detail,
+            jpeg_quality, max_image_side_px,
+        )  # fmt: skip
         if not isinstance(base_url, str) or not base_url.startswith(("http://", "https://")):
             raise InvalidInputError(f"base_url: expected an http(s) URL, got {base_url!r}")
-        if response_format not in ("json_schema", "json_object", "none"):
-            raise InvalidInputError(
-                f"response_format: expected 'json_schema', 'json_object' or 'none', got {response_format!r}"
-            )
-        if detail not in ("low", "high", "auto"):
-            raise InvalidInputError(f"detail: expected 'low', 'high' or 'auto', got {detail!r}")
-        if isinstance(max_tokens, bool) or not isinstance(max_tokens, int) or max_tokens < 1:
-            raise InvalidInputError(f"max_tokens: expected a positive integer, got {max_tokens!r}")
-        if not isinstance(temperature, (int, float)) or not 0.0 <= temperature <= 2.0:
-            raise InvalidInputError(
-                f"temperature: expected a number in [0, 2], got {temperature!r}"
-            )
         for name, value in (
             ("connect_timeout_s", connect_timeout_s),
             ("read_timeout_s", read_timeout_s),
             ("timeout_s", timeout_s),
         ):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-                or not value > 0
-            ):
-                raise InvalidInputError(f"{name}: expected finite seconds > 0, got {value!r}")
-        if (
-            isinstance(max_response_bytes, bool)
-            or not isinstance(max_response_bytes, int)
-            or max_response_bytes < 1024
-        ):
-            raise InvalidInputError(
-                f"max_response_bytes: expected an integer >= 1024, got {max_response_bytes!r}"
-            )
-        if (
-            isinstance(jpeg_quality, bool)
-            or not isinstance(jpeg_quality, int)
-            or not 1 <= jpeg_quality <= 95
-        ):
-            raise InvalidInputError(
-                f"jpeg_quality: expected an integer in 1..95, got {jpeg_quality!r}"
-            )
-        if max_image_side_px is not None and (
-            isinstance(max_image_side_px, bool)
-            or not isinstance(max_image_side_px, int)
-            or max_image_side_px < 1
-        ):
-            raise InvalidInputError(
-                f"max_image_side_px: expected a positive integer or None, got {max_image_side_px!r}"
-            )
-        self.model = model
+            _checks.positive(name, value)
+        _checks.integer("max_response_bytes", max_response_bytes, 1024)
+        if retry is not None and not isinstance(retry, RetryPolicy):
+            raise InvalidInputError(f"retry: expected a RetryPolicy, got {type(retry).__name__}")
         self.base_url = base_url.rstrip("/")
-        self.azure = bool(azure)
         self.api_version = api_version
-        self.temperature = float(temperature)
-        self.max_tokens = max_tokens
-        self.seed = seed
-        self.response_format: ResponseFormat = response_format
-        self.detail: Detail = detail
-        self.jpeg_quality = jpeg_quality
-        self.max_image_side_px = max_image_side_px
         self.retry = RetryPolicy() if retry is None else retry
         self._key = _Secret(api_key)
+        self._redactor = Redactor(api_key or None)
         self._timeout = httpx.Timeout(min(read_timeout_s, timeout_s), connect=connect_timeout_s)
         self.timeout_s = float(timeout_s)
         self.max_response_bytes = max_response_bytes
@@ -419,6 +309,17 @@ class OpenAIChat:
         self._usage = Usage()
         self._requests = 0
         self._completions = 0
+
+    # the request settings, readable as the client's own attributes
+    model = property(lambda self: self.settings.model)
+    azure = property(lambda self: self.settings.azure)
+    temperature = property(lambda self: self.settings.temperature)
+    max_tokens = property(lambda self: self.settings.max_tokens)
+    seed = property(lambda self: self.settings.seed)
+    response_format = property(lambda self: self.settings.response_format)
+    detail = property(lambda self: self.settings.detail)
+    jpeg_quality = property(lambda self: self.settings.jpeg_quality)
+    max_image_side_px = property(lambda self: self.settings.max_image_side_px)
 
     # -- construction ----------------------------------------------------------------
 
@@ -523,52 +424,13 @@ class OpenAIChat:
 
     def messages(self, prompt: Prompt) -> list[dict[str, Any]]:
         """The ``messages`` array for ``prompt``: text parts and JPEG data-URL image parts."""
-        if not isinstance(prompt, Prompt):
-            raise InvalidInputError(f"prompt: expected a Prompt, got {type(prompt).__name__}")
-        out: list[dict[str, Any]] = []
-        for message in prompt.messages:
-            if message.role != "user" or not message.images:
-                out.append({"role": message.role, "content": message.text})
-                continue
-            content: list[dict[str, Any]] = []
-            for part in message.parts:
-                if isinstance(part, TextPart):
-                    if content and content[-1]["type"] == "text":
-                        content[-1]["text"] += part.text
-                    elif part.text:
-                        content.append({"type": "text", "text": part.text})
-                else:
-                    assert isinstance(part, ImagePart)
-                    jpeg = encode_jpeg(
-                        part.image, quality=self.jpeg_quality, max_side_px=self.max_image_side_px
-                    )
-                    url = "data:image/jpeg;base64," + base64.b64encode(jpeg).decode("ascii")
-                    content.append(
-                        {"type": "image_url", "image_url": {"url": url, "detail": self.detail}}
-                    )
-            out.append({"role": "user", "content": content})
-        return out
+        return wire.messages(prompt, self.settings)
 
     def request_body(
         self, prompt: Prompt, response_schema: Mapping[str, Any] | None = None
     ) -> dict[str, Any]:
         """The JSON body :meth:`complete` sends."""
-        body: dict[str, Any] = {
-            "messages": self.messages(prompt),
-            "temperature": self.temperature,
-            "max_tokens": self.max_tokens,
-        }
-        if not self.azure:
-            body = {"model": self.model, **body}
-        if self.seed is not None:
-            body["seed"] = self.seed
-        if self.response_format == "json_schema" and response_schema is not None:
-            body["response_format"] = {"type": "json_schema", "json_schema": dict(response_schema)}
-        elif self.response_format == "json_object" or (
-            self.response_format == "json_schema" and response_schema is None
-        ):
-            body["response_format"] = {"type": "json_object"}
-        return body
+        return wire.request_body(prompt, self.settings, response_schema)
 
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
@@ -587,8 +449,7 @@ class OpenAIChat:
                 pass
             return reply.completion
         body = self.request_body(prompt, response_schema)
-        params = {"api-version": self.api_version} if self.azure else None
-        completion: Completion = self._with_retries(lambda: self._post(body, params))
+        completion: Completion = self._with_retries(lambda: self._post(body))
         return completion
 
     def _with_retries(self, send: Callable[[], tuple[httpx.Response, Any]]) -> Any:
@@ -616,18 +477,26 @@ class OpenAIChat:
                 last.__cause__ = err
                 wait = self.retry.backoff(attempt, self._rng)
             except httpx.TransportError as err:  # refused, reset, cut off mid-response
-                last = MLLMConnectionError(f"{type(err).__name__}: {self._redact(str(err))}")
+                last = MLLMConnectionError(
+                    f"{type(err).__name__}: {self._redactor.excerpt(str(err), 1000)}"
+                )
                 last.__cause__ = err
                 wait = self.retry.backoff(attempt, self._rng)
             else:
                 status = response.status_code
                 if status < 400:
-                    return payload if isinstance(payload, _SSEStream) else self._completion(payload)
-                error = self._status_error(response, payload)
+                    if isinstance(payload, _SSEStream):
+                        return payload
+                    return self._finished(
+                        wire.completion_of(payload, self.settings, self._redactor)
+                    )
+                error = wire.status_error(
+                    status, payload, response.reason_phrase, self.url, self.model, self._redactor
+                )
                 if not isinstance(error, (RateLimitError, ServerError)):
                     raise error
                 last = error
-                asked = _retry_after(response, time.time())
+                asked = wire.retry_after(response.headers.get("retry-after"), time.time())
                 if asked is not None:
                     wait = min(asked, self.retry.max_retry_after_s)
                 else:
@@ -638,9 +507,11 @@ class OpenAIChat:
         assert last is not None
         raise RetriesExhaustedError(attempts, last) from last
 
-    def _post(
-        self, body: dict[str, Any], params: dict[str, str] | None
-    ) -> tuple[httpx.Response, str]:
+    @property
+    def _params(self) -> dict[str, str] | None:
+        return {"api-version": self.api_version} if self.azure else None
+
+    def _post(self, body: dict[str, Any]) -> tuple[httpx.Response, str]:
         """POST ``body`` and read the whole response within ``timeout_s`` and
         ``max_response_bytes``; returns the response and its text."""
         deadline = time.monotonic() + self.timeout_s
@@ -649,7 +520,7 @@ class OpenAIChat:
             self.url,
             json=body,
             headers=self._headers(),
-            params=params,
+            params=self._params,
             timeout=self._timeout,
         ) as response:
             chunks: list[bytes] = []
@@ -671,74 +542,13 @@ class OpenAIChat:
 
     # -- responses -----------------------------------------------------------------------
 
-    def _redact_key(self, text: str) -> str:
-        key = self._key.reveal()
-        return text.replace(key, "[redacted]") if key else text
-
-    def _redact(self, text: str) -> str:
-        return _KEY_PATTERN.sub("[redacted]", self._redact_key(text))
-
-    def _excerpt(self, text: str, limit: int = 300) -> str:
-        text = self._redact(text.replace("\n", " "))
-        return text if len(text) <= limit else text[:limit] + "..."
-
-    def _status_error(self, response: httpx.Response, raw: str) -> MLLMError:
-        status = response.status_code
-        try:
-            detail = json.loads(raw).get("error", {})
-            message = detail.get("message") if isinstance(detail, dict) else str(detail)
-        except (ValueError, AttributeError, RecursionError):
-            message = None
-        text = self._excerpt(str(message or raw or response.reason_phrase))
-        where = f"HTTP {status} from {self.url}"
-        if status in (401, 403):
-            return AuthenticationError(
-                f"{where}: {text} (check the API key and its access to {self.model!r})", status
-            )
-        if status == 429:
-            return RateLimitError(f"{where}: {text}", status)
-        if status in _RETRY_STATUS or status >= 500:
-            return ServerError(f"{where}: {text}", status)
-        return RequestRejectedError(f"{where}: {text}", status)
-
-    def _completion(self, raw: str) -> Completion:
-        # errors are raised outside the except blocks: a decoder's exception holds the whole,
-        # unredacted body, and would stay reachable as __context__ even "from None"
-        data = _loads_or_none(raw)
-        if data is None:
-            raise BadResponseError(f"the body is not JSON: {self._excerpt(raw)!r}")
-        message = _first_message(data)
-        if message is None:
-            raise BadResponseError(f"no choices[0].message in the body: {self._excerpt(raw)!r}")
-        choice = data["choices"][0]
-        finish = choice.get("finish_reason")
-        refusal = message.get("refusal") if isinstance(message, dict) else None
-        if refusal:
-            raise BadResponseError(f"the model refused: {self._excerpt(str(refusal))!r}")
-        if finish == "length":
-            raise BadResponseError(
-                f"the reply was cut off at max_tokens={self.max_tokens} (finish_reason 'length'): "
-                f"{self._excerpt(str(message.get('content')))!r}"
-            )
-        if finish == "content_filter":
-            raise BadResponseError("the reply was withheld by the server's content filter")
-        content = message.get("content")
-        if not isinstance(content, str) or not content.strip():
-            raise BadResponseError(
-                f"the reply has no text content (content={self._excerpt(repr(content), 80)}, "
-                f"finish_reason={finish!r})"
-            )
-        content = self._redact_key(content)  # a server that echoes the key never leaks it
-        return self._finished(content, data.get("model"), _usage_of(data.get("usage")), finish)
-
-    def _finished(self, content: str, model: Any, usage: Usage | None, finish: Any) -> Completion:
+    def _finished(self, completion: Completion) -> Completion:
+        """Count a finished reply's usage; the reply itself."""
         with self._lock:
             self._completions += 1
-            if usage is not None:
-                self._usage = self._usage + usage
-        return Completion(
-            content, str(model or self.model), usage, finish if isinstance(finish, str) else None
-        )
+            if completion.usage is not None:
+                self._usage = self._usage + completion.usage
+        return completion
 
     # -- streaming -----------------------------------------------------------------------
 
@@ -757,17 +567,14 @@ class OpenAIChat:
             AuthenticationError, RequestRejectedError, RetriesExhaustedError: as
                 :meth:`complete`, before any delta.
         """
-        body = self.request_body(prompt, response_schema)
-        body["stream"] = True
-        body["stream_options"] = {"include_usage": True}
-        params = {"api-version": self.api_version} if self.azure else None
-        opened: _SSEStream = self._with_retries(lambda: self._open_stream(body, params))
+        body = wire.request_body(prompt, self.settings, response_schema, stream=True)
+        opened: _SSEStream = self._with_retries(lambda: self._open_stream(body))
         return opened
 
-    def _open_stream(self, body: dict[str, Any], params: dict[str, str] | None) -> Any:
+    def _open_stream(self, body: dict[str, Any]) -> Any:
         deadline = time.monotonic() + self.timeout_s
         manager = self._http.stream(
-            "POST", self.url, json=body, headers=self._headers(), params=params,
+            "POST", self.url, json=body, headers=self._headers(), params=self._params,
             timeout=self._timeout,
         )  # fmt: skip
         response = manager.__enter__()
@@ -777,4 +584,9 @@ class OpenAIChat:
             finally:
                 manager.__exit__(None, None, None)
             return response, raw
-        return response, _SSEStream(self, manager, response, deadline)
+        limits = (self.timeout_s, self.max_response_bytes)
+        stream = _SSEStream(
+            manager, response, deadline, self.settings, self._redactor, self.url, limits,
+            self._finished,
+        )  # fmt: skip
+        return response, stream

@@ -29,10 +29,14 @@ __all__ = [
     "Direction",
     "SpatialDescription",
     "Status",
+    "ViewsScan",
     "column_distances",
     "describe_frontal",
     "describe_panorama",
     "direction_label",
+    "frontal_description",
+    "panorama_description",
+    "scan_views",
     "spatial_sentence",
     "warm_kernels",
 ]
@@ -338,6 +342,59 @@ def _kernel_input(views: Any, argument: str, config: DescriberConfig) -> _Kernel
     return tuple(depths), tuple(tables), tuple(rows)  # type: ignore[arg-type]
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class ViewsScan:
+    """Every column of a step's views, scanned once: the describer bins it into sentences
+    (:func:`frontal_description`, :func:`panorama_description`) and the safety clamp pools it
+    (:func:`~fastsmartway.clearance.obstacles_of`), so a step scans its depth once.
+
+    Attributes:
+        views: the views scanned, in order.
+        config: the describer settings the scan used.
+        azimuth_rad: float64 ``(N,)``, each column's azimuth in the robot frame, radians in
+            (-pi, pi], views concatenated.
+        distance_m: float64 ``(N,)``, as :class:`ColumnScan`.
+        offset_rad: float64 ``(N,)``, each column's angle off its own view's optical axis.
+        starts: int64 ``(len(views) + 1,)``: view ``i``'s columns are ``starts[i]:starts[i+1]``.
+        column_spacing_deg: the widest angle between neighbouring columns of any one view.
+    """
+
+    views: tuple[View, ...]
+    config: DescriberConfig
+    azimuth_rad: npt.NDArray[np.float64]
+    distance_m: npt.NDArray[np.float64]
+    offset_rad: npt.NDArray[np.float64]
+    starts: npt.NDArray[np.int64]
+    column_spacing_deg: float
+
+
+def scan_views(views: Sequence[View], config: DescriberConfig | None = None) -> ViewsScan:
+    """Scan every column of ``views`` for its nearest obstacle (one numba call).
+
+    Raises:
+        InvalidInputError: ``views`` is empty, holds a non-View or a View
+            without depth, a camera too low for the obstacle band, or
+            ``config`` is not a DescriberConfig.
+    """
+    return _scan(views, "views", _DEFAULT_CONFIG if config is None else _check_config(config))
+
+
+def _scan(views: Any, argument: str, config: DescriberConfig) -> ViewsScan:
+    depths, tables, params = _kernel_input(views, argument, config)
+    azimuth, distance = _kernels.scan_columns(depths, tables, params, *config._scan_args)
+    offsets = [t[0] for t in tables]
+    starts = np.zeros(len(offsets) + 1, np.int64)
+    np.cumsum([o.shape[0] for o in offsets], out=starts[1:])
+    spacing = max(
+        (float(np.max(np.abs(np.diff(o)))) if o.shape[0] > 1 else math.pi for o in offsets),
+        default=math.pi,
+    )
+    return ViewsScan(
+        tuple(views), config, azimuth, distance, np.concatenate(offsets), starts,
+        math.degrees(spacing),
+    )  # fmt: skip
+
+
 def column_distances(view: View, config: DescriberConfig | None = None) -> ColumnScan:
     """The nearest obstacle along each image column of one depth view.
 
@@ -352,11 +409,9 @@ def column_distances(view: View, config: DescriberConfig | None = None) -> Colum
         InvalidInputError: ``view`` is not a View with depth, or ``config``
             is not a DescriberConfig.
     """
-    config = _DEFAULT_CONFIG if config is None else _check_config(config)
-    azimuth, distance = _kernels.scan_columns(
-        *_kernel_input([view], "view", config), *config._scan_args
-    )
-    azimuth_deg = np.degrees(azimuth)
+    scan = _scan([view], "view", _DEFAULT_CONFIG if config is None else _check_config(config))
+    azimuth_deg = np.degrees(scan.azimuth_rad)
+    distance = scan.distance_m
     azimuth_deg.flags.writeable = False
     distance.flags.writeable = False
     return ColumnScan(azimuth_deg, distance)
@@ -410,9 +465,14 @@ def describe_frontal(
         InvalidInputError: ``views`` is empty, holds a non-View or a View
             without depth, or ``config`` is not a DescriberConfig.
     """
-    config = _DEFAULT_CONFIG if config is None else _check_config(config)
+    return frontal_description(scan_views(views, config))
+
+
+def frontal_description(scan: ViewsScan) -> SpatialDescription:
+    """:func:`describe_frontal` of views already scanned."""
+    config = scan.config
     means, mins = _kernels.frontal_bins(
-        *_kernel_input(views, "views", config), *config._scan_args, *config._frontal_args
+        scan.azimuth_rad, scan.distance_m, scan.offset_rad, *config._frontal_args
     )
     layout = _frontal_layout(config.frontal_span_deg, config.frontal_bins)
     # kernel bins run right to left, the description left to right
@@ -442,10 +502,16 @@ def describe_panorama(
         InvalidInputError: ``views`` is empty, holds a non-View or a View
             without depth, or ``config`` is not a DescriberConfig.
     """
-    config = _DEFAULT_CONFIG if config is None else _check_config(config)
+    return panorama_description(scan_views(views, config))
+
+
+def panorama_description(scan: ViewsScan) -> SpatialDescription:
+    """:func:`describe_panorama` of views already scanned."""
+    config = scan.config
+    views = scan.views
     half = config.panorama_half_width_deg
     means, mins = _kernels.panorama_bins(
-        *_kernel_input(views, "views", config), *config._scan_args, math.radians(half)
+        scan.distance_m, scan.offset_rad, scan.starts, math.radians(half)
     )
     mean_list = means.tolist()
     min_list = mins.tolist()

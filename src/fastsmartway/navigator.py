@@ -8,6 +8,7 @@ raises escapes ``step()`` unrecorded.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import os
@@ -20,31 +21,22 @@ from typing import Any
 
 from . import _checks, agent
 from ._version import __version__
-from .agent import AgentConfig, Decision, Failure, Phase, State, Transition
+from .agent import AgentConfig, Failure, Phase, State, Transition
+from .asking import Answer, Streamed, ask, error_text, stream_reply
 from .camera import View, wrap_deg
 from .chat import Prompt
-from .clearance import ObstacleScan, merge_scans, remember_obstacles, scan_obstacles
-from .decisions import (
-    ReplyReader,
-    UpdatedHistory,
-    disambiguation_schema,
-    initial_schema,
-    parse_disambiguation,
-    parse_initial,
-    parse_step,
-    step_schema,
+from .clearance import ObstacleScan, merge_scans, obstacles_of, remember_obstacles
+from .decisions import UpdatedHistory
+from .describe import (
+    SpatialDescription,
+    frontal_description,
+    panorama_description,
+    scan_views,
 )
-from .describe import SpatialDescription, describe_frontal, describe_panorama
-from .errors import (
-    DecisionParseError,
-    DecisionTimeoutError,
-    FastSmartWayError,
-    InvalidInputError,
-    NavigationError,
-)
+from .errors import FastSmartWayError, InvalidInputError, NavigationError
+from .phases import PHASES, Decision, PhaseSpec, ReplyRules
 from .protocols import (
     MLLM,
-    Completion,
     MotionResult,
     Move,
     NoTagger,
@@ -55,113 +47,12 @@ from .protocols import (
     Stop,
     StreamingMLLM,
     Tagger,
-    Usage,
 )
-from .records import (
-    EpisodeResult,
-    StageTimings,
-    StepRecord,
-    StreamTimings,
-    TraceWriter,
-    sum_usage,
-)
-from .render import (
-    DisambiguationContext,
-    InitialContext,
-    Observation,
-    PromptLibrary,
-    StepContext,
-)
+from .reader import ReplyReader
+from .records import EpisodeResult, StageTimings, StepRecord, TraceWriter
+from .render import Observation, PromptLibrary
 
 __all__ = ["Navigator"]
-
-
-Parse = Callable[[str], Decision]
-
-
-@dataclass(frozen=True, slots=True)
-class _PhaseSpec:
-    """What differs between the phases, in one place: which yaws are observed, how they are
-    described, which prompt is rendered, and which schema and parser judge the reply."""
-
-    panorama: bool
-    render: Callable[[PromptLibrary, str, Observation, State, AgentConfig], Prompt]
-    schema: Callable[[AgentConfig, int], dict[str, Any]]
-    parser: Callable[[AgentConfig, int], Parse]
-
-    def yaws(self, config: AgentConfig) -> tuple[float, ...]:
-        return config.panorama_yaws_deg if self.panorama else config.frontal_yaws_deg
-
-
-def _render_initial(
-    library: PromptLibrary, instruction: str, observation: Observation, state: State, c: AgentConfig
-) -> Prompt:
-    context = InitialContext(instruction, observation, fpbr=c.fpbr, disambiguation=c.disambiguation)
-    return library.render_initial(context)
-
-
-def _render_disambiguation(
-    library: PromptLibrary, instruction: str, observation: Observation, state: State, c: AgentConfig
-) -> Prompt:
-    context = DisambiguationContext(
-        instruction,
-        observation,
-        history=state.history,
-        fpbr=c.fpbr,
-        disambiguation=c.disambiguation,
-        previous_thought=state.previous_thought,  # why the model was confused
-    )
-    return library.render_disambiguation(context)
-
-
-def _render_step(
-    library: PromptLibrary, instruction: str, observation: Observation, state: State, c: AgentConfig
-) -> Prompt:
-    context = StepContext(
-        instruction=instruction,
-        observation=observation,
-        history=state.history,
-        observed_objects=state.observed_objects,
-        previous_selected_image=state.previous_selected_image,
-        previous_thought=state.previous_thought,
-        previous_prediction=state.previous_prediction if c.fpbr else None,
-        options=c.options,
-        step_index=state.decisions,  # the paper's t: the initial panorama is t = 0
-        fpbr=c.fpbr,
-        disambiguation=c.disambiguation,
-        profile=c.reply_profile,
-    )
-    return library.render_step(context)
-
-
-_PHASES: dict[Phase, _PhaseSpec] = {
-    Phase.INITIAL: _PhaseSpec(
-        panorama=True,
-        render=_render_initial,
-        schema=lambda c, n: initial_schema(n),
-        parser=lambda c, n: lambda text: parse_initial(text, n_images=n),
-    ),
-    Phase.DISAMBIGUATE: _PhaseSpec(
-        panorama=True,
-        render=_render_disambiguation,
-        schema=lambda c, n: disambiguation_schema(n),
-        parser=lambda c, n: lambda text: parse_disambiguation(text, n_images=n),
-    ),
-    Phase.STEP: _PhaseSpec(
-        panorama=False,
-        render=_render_step,
-        schema=lambda c, n: step_schema(c.options, fpbr=c.fpbr, disambiguation=c.disambiguation),
-        parser=lambda c, n: (
-            lambda text: parse_step(
-                text, options=c.options, fpbr=c.fpbr, disambiguation=c.disambiguation
-            )
-        ),
-    ),
-}
-
-
-def _error_text(err: BaseException) -> str:
-    return f"{type(err).__name__}: {err}"
 
 
 def _same_yaw(a: float, b: float) -> bool:
@@ -169,47 +60,46 @@ def _same_yaw(a: float, b: float) -> bool:
 
 
 class _EpisodeEndedError(Exception):
-    """Internal: a sensor or robot failure that ends the episode."""
+    """Internal: a sensor, prompt or robot failure that ends the episode; ``seconds`` holds the
+    stage timings measured before it."""
+
+    def __init__(self, reason: str, **seconds: float) -> None:
+        super().__init__(reason)
+        self.seconds = seconds
 
 
 @dataclass(frozen=True, slots=True)
-class _EarlyStep:
-    """What streaming a reply did: ``acted`` (the motion started on the action keys, ``state``
-    is the next state); else the whole ``completion`` or the stream's ``error``."""
+class _Seen:
+    """One observation: the views, their description and obstacle scan, the tags, and notes."""
 
-    acted: bool
-    state: State
-    motion: MotionResult | None
-    completion: Completion | None
-    error: BaseException | None
+    views: list[View]
+    description: SpatialDescription
+    obstacles: ObstacleScan
+    tags: list[list[str]]
+    notes: tuple[str, ...]
+    seconds: dict[str, float]
 
 
-def _complete_within(
-    mllm: MLLM, prompt: Prompt, schema: dict[str, Any] | None, deadline_s: float | None
-) -> Any:
-    """``mllm.complete(...)``, given up on after ``deadline_s`` seconds (None: no deadline).
+@dataclass(frozen=True, slots=True)
+class _Acted:
+    """What executing a command gave: the robot's report and pose, notes, seconds; ``error``
+    when the robot failed (the episode then ends)."""
 
-    A call past its deadline keeps running in its daemon thread (Python cannot
-    stop it); its answer, if it ever comes, is dropped.
-    """
-    if deadline_s is None:
-        return mllm.complete(prompt, response_schema=schema)
-    box: dict[str, Any] = {}
+    motion: MotionResult | None = None
+    pose: Pose | None = None
+    notes: tuple[str, ...] = ()
+    actuation_s: float = 0.0
+    error: str | None = None
 
-    def call() -> None:
-        try:
-            box["value"] = mllm.complete(prompt, response_schema=schema)
-        except BaseException as err:  # handed to the caller's thread below
-            box["error"] = err
 
-    worker = threading.Thread(target=call, name="fastsmartway-decision", daemon=True)
-    worker.start()
-    worker.join(deadline_s)
-    if worker.is_alive():
-        raise DecisionTimeoutError(f"the MLLM gave no answer within {deadline_s:g} s")
-    if "error" in box:
-        raise box["error"]
-    return box["value"]
+@dataclass(frozen=True, slots=True)
+class _Decided:
+    """A decision's whole effect: the answer, the transition, what the robot did."""
+
+    answer: Answer
+    step: Transition
+    acted: _Acted
+    notes: tuple[str, ...] = ()
 
 
 class Navigator:
@@ -403,7 +293,7 @@ class Navigator:
 
         Raises:
             NavigationError: before ``reset()``, after the episode ended, or
-                while another thread is inside ``step()``.
+                while another thread is inside ``step()`` or ``reset()``.
         """
         if not self._busy.acquire(blocking=False):
             raise NavigationError(
@@ -423,146 +313,90 @@ class Navigator:
                 f"the episode is done ({self._state.done_reason}); call reset() to start another"
             )
         state = self._state
-        spec = _PHASES[state.phase]
-        yaws = spec.yaws(self.config)
-        timings = dict.fromkeys(
-            ("perception", "describe", "tagging", "prompt", "inference", "parse", "actuation"), 0.0
-        )
-        fields: dict[str, Any] = {
-            "index": len(self._records),
-            "phase": state.phase.value,
-            "yaws_deg": list(yaws),
-        }
-        notes: list[str] = []
+        spec = PHASES[state.phase]
+        yaws = self.config.panorama_yaws_deg if spec.panorama else self.config.frontal_yaws_deg
         start = self.clock()
+        seconds: dict[str, float] = {}
+        notes: list[str] = []
+        seen: _Seen | None = None
+        prompt: Prompt | None = None
+        decided: _Decided | None = None
         interrupt: BaseException | None = None
         try:
-            views, description, obstacles = self._perceive(yaws, spec.panorama, timings)
-            fields["sentences"] = list(description.sentences)
-            tags = self._tag(views, timings, notes)
-            fields["tags"] = tags
-            state = agent.observe_objects(state, tags, self.config.max_observed_objects)
-            t = self.clock()
-            try:
-                observation = Observation.from_views(views, description, tags)
-                assert self._instruction is not None
-                prompt = spec.render(
-                    self.library, self._instruction, observation, state, self.config
-                )
-            except FastSmartWayError as err:
-                raise _EpisodeEndedError(f"prompt error: {_error_text(err)}") from err
-            finally:
-                timings["prompt"] = self.clock() - t
-            fields["prompt_chars"] = prompt.char_count
-            fields["prompt_images"] = prompt.image_count
-            schema = spec.schema(self.config, len(views)) if self.config.structured_output else None
-            # the clamp sees the current views and the obstacles of the last few observations
-            clamp_scan = merge_scans(obstacles, *self._memory)
-            parse = spec.parser(self.config, len(views))
-            early: _EarlyStep | None = None
-            if self._streams and prompt.phase:
-                early = self._stream_and_act(
-                    prompt,
-                    schema,
-                    state,
-                    description,
-                    clamp_scan,
-                    len(views),
-                    timings,
-                    fields,
-                    notes,
-                )
-            if early is not None and early.acted:
-                self._state = early.state
-                self._remember(obstacles, early.motion)
-            else:
-                if early is not None and early.error is not None:
-                    # the stream failed before the action was known: a failed step, no motion
-                    outcome: Decision | Failure = Failure("mllm", _error_text(early.error))
-                else:
-                    first = None if early is None else early.completion
-                    outcome = self._ask(prompt, schema, parse, timings, fields, first=first)
-                if isinstance(outcome, Failure):
-                    fields["failure"] = f"{outcome.kind}: {outcome.message}"
-                else:
-                    fields["decision"] = outcome
-                step = agent.transition(state, description, outcome, self.config, clamp_scan)
-                notes.extend(step.notes)
-                fields["clamps"] = list(step.clamps)
-                fields["command"] = step.command
-                self._state = step.state
-                motion = self._act(step, timings, fields, notes)
-                self._remember(obstacles, motion)
+            seen = self._perceive(yaws, spec.panorama)
+            seconds.update(seen.seconds)
+            notes.extend(seen.notes)
+            state = agent.observe_objects(state, seen.tags, self.config.max_observed_objects)
+            prompt, seconds["prompt"] = self._render(state, seen)
+            decided = self._decide(prompt, spec, state, seen)
+            notes.extend(decided.notes)
+            self._state = decided.step.state
+            self._remember(seen.obstacles, decided.acted.motion)
+            if decided.acted.error is not None:
+                raise _EpisodeEndedError(decided.acted.error)
         except _EpisodeEndedError as end:
-            reason = str(end)
-            notes.append(reason)
-            self._state = _ended(self._state, reason)
-            self._send_stop(notes)
+            seconds.update(end.seconds)
+            self._end(notes, str(end), stop=True)
         except (KeyboardInterrupt, SystemExit) as err:
             interrupt = err
-            reason = f"interrupted ({type(err).__name__})"
-            notes.append(reason)
-            self._state = _ended(self._state, reason)
+            self._end(notes, f"interrupted ({type(err).__name__})", stop=False)
         except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
-            reason = f"internal error: {_error_text(err)}"
-            notes.append(reason)
-            self._state = _ended(self._state, reason)
-            self._send_stop(notes)
-        fields["notes"] = notes
-        fields["timings"] = StageTimings(total=self.clock() - start, **timings)
-        fields["done_reason"] = self._state.done_reason if self._state.done else None
-        record = StepRecord(**fields)
-        self._records.append(record)
-        if self._trace is not None:
-            self._trace.step(record)
-            if self._state.done:
-                self._trace.result(self.result())
-                self._close_trace()
+            self._end(notes, f"internal error: {error_text(err)}", stop=True)
+        record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start)
+        self._keep(record)
         if interrupt is not None:
             raise interrupt
         return record
 
-    def _perceive(
-        self, yaws: Sequence[float], panorama: bool, timings: dict[str, float]
-    ) -> tuple[list[View], SpatialDescription, ObstacleScan]:
+    # -- perceive and render -------------------------------------------------------
+
+    def _perceive(self, yaws: Sequence[float], panorama: bool) -> _Seen:
+        """Views at ``yaws``, described, scanned for obstacles and tagged.
+
+        Raises:
+            _EpisodeEndedError: the sensor failed or its views are unusable.
+        """
         t = self.clock()
         try:
             views = list(self.sensor.observe(list(yaws)))
         except Exception as err:  # a sensor failure ends the episode, recorded
-            raise _EpisodeEndedError(f"sensor error: {_error_text(err)}") from err
-        finally:
-            timings["perception"] = self.clock() - t
+            reason = f"sensor error: {error_text(err)}"
+            raise _EpisodeEndedError(reason, perception=self.clock() - t) from err
+        perception = self.clock() - t
         if len(views) != len(yaws) or not all(
             isinstance(v, View) and _same_yaw(v.yaw_deg, y)
             for v, y in zip(views, yaws, strict=False)
         ):
             got = [getattr(v, "yaw_deg", type(v).__name__) for v in views]
             raise _EpisodeEndedError(
-                f"sensor error: asked for views at yaws {list(yaws)}, got {got}"
+                f"sensor error: asked for views at yaws {list(yaws)}, got {got}",
+                perception=perception,
             )
         t = self.clock()
         try:
-            description = (
-                describe_panorama(views, self.config.describer)
-                if panorama
-                else describe_frontal(views, self.config.describer)
-            )
-            # the safety clamp's input: every column of every view (docs/safety.md)
-            obstacles = scan_obstacles(views, self.config.describer)
+            # one scan of every column of every view serves the sentences and the safety
+            # clamp (docs/safety.md)
+            scan = scan_views(views, self.config.describer)
+            describe = panorama_description if panorama else frontal_description
+            description, obstacles = describe(scan), obstacles_of(scan)
         except InvalidInputError as err:
-            raise _EpisodeEndedError(f"sensor error: unusable views: {err}") from err
-        finally:
-            timings["describe"] = self.clock() - t
-        return views, description, obstacles
+            raise _EpisodeEndedError(
+                f"sensor error: unusable views: {err}",
+                perception=perception,
+                describe=self.clock() - t,
+            ) from err
+        seconds = {"perception": perception, "describe": self.clock() - t}
+        tags, notes = self._tag(views, seconds)
+        return _Seen(views, description, obstacles, tags, notes, seconds)
 
     def _tag(
-        self, views: list[View], timings: dict[str, float], notes: list[str]
-    ) -> list[list[str]]:
+        self, views: list[View], seconds: dict[str, float]
+    ) -> tuple[list[list[str]], tuple[str, ...]]:
         images = [v.rgb for v in views]
         missing = [i for i, image in enumerate(images) if image is None]
         if missing:
             raise _EpisodeEndedError(
-                f"sensor error: views {missing} have no RGB image for the prompt"
+                f"sensor error: views {missing} have no RGB image for the prompt", **seconds
             )
         t = self.clock()
         try:
@@ -574,196 +408,239 @@ class Navigator:
                 raise InvalidInputError(
                     f"tagger: expected {len(images)} lists of names, got {tags!r:.120}"
                 )
-            return [list(names) for names in tags]
+            return [list(names) for names in tags], ()
         except Exception as err:  # recorded fallback: the step goes on without tags
-            notes.append(f"tagging failed, continuing without object tags: {_error_text(err)}")
-            return [[] for _ in images]
+            note = f"tagging failed, continuing without object tags: {error_text(err)}"
+            return [[] for _ in images], (note,)
         finally:
-            timings["tagging"] = self.clock() - t
+            seconds["tagging"] = self.clock() - t
 
-    def _stream_and_act(
+    def _render(self, state: State, seen: _Seen) -> tuple[Prompt, float]:
+        t = self.clock()
+        try:
+            observation = Observation.from_views(seen.views, seen.description, seen.tags)
+            assert self._instruction is not None
+            context = agent.prompt_context(self._instruction, observation, state, self.config)
+            return self.library.render(context), self.clock() - t
+        except FastSmartWayError as err:
+            reason = f"prompt error: {error_text(err)}"
+            raise _EpisodeEndedError(reason, prompt=self.clock() - t) from err
+
+    # -- ask, transition, act ------------------------------------------------------
+
+    def _decide(self, prompt: Prompt, spec: PhaseSpec, state: State, seen: _Seen) -> _Decided:
+        """Ask (streamed with early action when the MLLM streams), transition and act."""
+        rules = self.config.reply_rules(spec.phase, len(seen.views))
+        schema = spec.schema(rules) if self.config.structured_output else None
+        # the clamp sees the current views and the obstacles of the last few observations
+        clamp_scan = merge_scans(seen.obstacles, *self._memory)
+        first = None
+        streamed: Streamed | None = None
+        if self._streams:
+            decided, streamed = self._stream(prompt, spec, rules, schema, state, seen, clamp_scan)
+            if decided is not None:
+                return decided
+            if streamed.error is not None:  # failed before the action was known: no motion
+                failed = Answer(
+                    Failure("mllm", error_text(streamed.error)),
+                    (streamed.text,) if streamed.text else (),
+                    inference_s=streamed.inference_s,
+                    stream=streamed.timings,
+                )
+                return self._apply(failed, state, seen.description, clamp_scan)
+            first = streamed.completion  # whole, but its action keys were not valid
+        answer = ask(
+            self.mllm, prompt, schema, lambda text: spec.parse(text, rules),
+            self.library.render_reask, attempts=self.config.max_parse_retries + 1,
+            deadline_s=self.decision_timeout_s, clock=self.clock, first=first,
+        )  # fmt: skip
+        if streamed is not None:
+            answer = dataclasses.replace(
+                answer,
+                inference_s=answer.inference_s + streamed.inference_s,
+                stream=streamed.timings,
+            )
+        return self._apply(answer, state, seen.description, clamp_scan)
+
+    def _apply(
+        self, answer: Answer, state: State, description: SpatialDescription, scan: ObstacleScan
+    ) -> _Decided:
+        assert answer.outcome is not None
+        step = agent.transition(state, description, answer.outcome, self.config, scan)
+        acted = self._act(step.command)
+        return _Decided(answer, step, acted, step.notes + acted.notes)
+
+    def _stream(
         self,
         prompt: Prompt,
+        spec: PhaseSpec,
+        rules: ReplyRules,
         schema: dict[str, Any] | None,
         state: State,
-        description: SpatialDescription,
+        seen: _Seen,
         clamp_scan: ObstacleScan,
-        n_images: int,
-        timings: dict[str, float],
-        fields: dict[str, Any],
-        notes: list[str],
-    ) -> _EarlyStep:
-        """Stream the reply; act as soon as its action keys are whole and valid, finishing the
-        stream while the robot moves (``docs/latency.md``).
-
-        Returns what happened: ``acted`` with the new state when the motion was started on
-        the early keys; otherwise the whole completion (or None after a stream error before
-        acting), for the ordinary parse and re-ask path.
-        """
-        config = self.config
-        phase = "disambiguation" if prompt.phase == "disambiguation" else str(prompt.phase)
+    ) -> tuple[_Decided | None, Streamed]:
+        """Stream the reply and start the motion as soon as its action keys are whole and
+        valid, finishing the stream while the robot moves (``docs/latency.md``). Returns the
+        decided step when the motion started early, else None and what the stream gave."""
         reader = ReplyReader(
-            phase,
-            options=config.options,
-            fpbr=config.fpbr,
-            disambiguation=config.disambiguation,
-            n_images=n_images,
-            lean=config.reply_profile == "lean" and phase == "step",
-        )
-        stream_timings: dict[str, float | None] = {"first_token_s": None, "action_s": None}
-        start = self.clock()
-        worker: threading.Thread | None = None
-        motion_box: dict[str, Any] = {}
-        step: Transition | None = None
-        early_failed = False
-        error: BaseException | None = None
-        stream: Any = None
+            spec.phase, options=rules.options, fpbr=rules.fpbr,
+            disambiguation=rules.disambiguation, n_images=rules.n_images, lean=rules.lean,
+        )  # fmt: skip
+        motion: concurrent.futures.Future[_Acted] = concurrent.futures.Future()
+        early: list[Transition] = []
+
+        def on_action(decision: Decision) -> None:
+            step = agent.transition(state, seen.description, decision, self.config, clamp_scan)
+            early.append(step)
+            threading.Thread(
+                target=self._act_into, args=(step.command, motion), name="fastsmartway-motion",
+                daemon=True,
+            ).start()  # fmt: skip
+
+        streamed = stream_reply(self.mllm, prompt, None if schema is None else schema,
+                                reader, self.clock, on_action)  # fmt: skip
+        if not early:
+            return None, streamed
+        return self._settle(early[0], motion.result(), streamed, reader, state), streamed
+
+    def _settle(
+        self, step: Transition, acted: _Acted, streamed: Streamed, reader: ReplyReader, state: State
+    ) -> _Decided:
+        """The early-acted step once the reply has ended: the whole reply's history carried, or
+        the previous history when the remainder is unusable (the motion stands)."""
+        from .errors import DecisionParseError
+
+        notes = [*step.notes, *acted.notes]
+        problems: tuple[tuple[str, ...], ...] = ()
+        outcome: Decision | None = None
+        history: UpdatedHistory | None
         try:
-            stream = self.mllm.stream(prompt, response_schema=schema)  # type: ignore[attr-defined]
-            for delta in stream:
-                if stream_timings["first_token_s"] is None:
-                    stream_timings["first_token_s"] = self.clock() - start
-                reader.feed(delta if isinstance(delta, str) else "")
-                if step is not None or early_failed or not reader.action_complete:
-                    continue
-                try:
-                    decision = reader.action()
-                except DecisionParseError:
-                    early_failed = True  # judged with the whole reply, as usual
-                    continue
-                assert decision is not None
-                stream_timings["action_s"] = self.clock() - start
-                step = agent.transition(state, description, decision, config, clamp_scan)
-                notes.extend(step.notes)
-                fields["clamps"] = list(step.clamps)
-                fields["command"] = step.command
-                worker = threading.Thread(
-                    target=self._act_into, args=(step, timings, fields, notes, motion_box),
-                    name="fastsmartway-motion", daemon=True,
-                )  # fmt: skip
-                worker.start()
-        except Exception as err:  # a stream error: typed, recorded below
-            error = err
-        finally:
-            ended = self.clock()  # the reply's end, before waiting for the motion
-            timings["inference"] += ended - start
-            if worker is not None:
-                worker.join()
-        fields["stream"] = StreamTimings(
-            first_token_s=stream_timings["first_token_s"],
-            action_s=stream_timings["action_s"],
-            complete_s=ended - start,
-        )
-        if "error" in motion_box:
-            raise motion_box["error"]
-        completion = None
-        if error is None and stream is not None:
-            completion = stream.completion
-        if step is None:
-            if error is not None:  # a failed step; the text that did arrive is recorded
-                fields["replies"] = [reader.text] if reader.text else []
-            return _EarlyStep(False, state, None, completion, error)
-        # acted on the action keys: the rest only carries the history
-        fields["replies"] = [reader.text]
-        fields["problems"] = []
-        fields["usage"] = None if completion is None else completion.usage
-        if completion is not None:
-            fields["model"] = completion.model or None
-        try:
-            if error is not None:
-                raise error
-            final = reader.finish()
+            if streamed.error is not None:
+                raise streamed.error
+            outcome = reader.finish()
+            history = agent.settled_history(state, outcome, self.config)
         except Exception as err:
-            problem = err.problems if isinstance(err, DecisionParseError) else [_error_text(err)]
-            fields["problems"] = [list(problem)]
+            problem = (
+                tuple(err.problems) if isinstance(err, DecisionParseError) else (error_text(err),)
+            )
+            problems = (problem,)
             notes.append(
                 "acted on the reply's action keys, but its remainder is unusable "
                 f"({'; '.join(problem)[:300]}): the motion stands, the history carries over unchanged"
             )
-            new_state = dataclasses.replace(step.state, history=state.history)
-        else:
-            fields["decision"] = final
-            history = getattr(final, "updated_history", None)
-            if history is None:
-                history = UpdatedHistory(
-                    trajectory_summary=final.trajectory_summary,  # type: ignore[union-attr]
-                    instruction_progress=final.instruction_progress,  # type: ignore[union-attr]
-                )
-            elif config.reply_profile == "lean" and phase == "step":
-                history = agent.merge_progress(state.history, history)
-            new_state = dataclasses.replace(step.state, history=history)
-        return _EarlyStep(True, new_state, motion_box.get("motion"), completion, None)
+            history = state.history
+        completion = streamed.completion
+        answer = Answer(
+            outcome, (streamed.text,), problems,
+            None if completion is None else completion.usage,
+            None if completion is None else completion.model or None,
+            streamed.inference_s, 0.0, streamed.timings,
+        )  # fmt: skip
+        settled = dataclasses.replace(step.state, history=history)
+        return _Decided(answer, dataclasses.replace(step, state=settled), acted, tuple(notes))
 
-    def _act_into(
-        self,
-        step: Transition,
-        timings: dict[str, float],
-        fields: dict[str, Any],
-        notes: list[str],
-        box: dict[str, Any],
-    ) -> None:
+    def _act_into(self, command: Any, future: concurrent.futures.Future[_Acted]) -> None:
         try:
-            box["motion"] = self._act(step, timings, fields, notes)
+            future.set_result(self._act(command))
         except BaseException as err:  # handed to the step's thread, which records it
-            box["error"] = err
+            future.set_exception(err)
 
-    def _ask(
-        self,
-        prompt: Prompt,
-        schema: dict[str, Any] | None,
-        parse: Parse,
-        timings: dict[str, float],
-        fields: dict[str, Any],
-        first: Completion | None = None,
-    ) -> Decision | Failure:
-        replies: list[str] = []
-        problems: list[list[str]] = []
-        usages: list[Usage | None] = []
-        fields["replies"] = replies
-        fields["problems"] = problems
-        current = prompt
-        outcome: Decision | Failure = Failure("mllm", "no attempt was made")
-        deadline = (
-            None if self.decision_timeout_s is None else self.clock() + self.decision_timeout_s
-        )
-        for _attempt in range(self.config.max_parse_retries + 1):
-            remaining = None if deadline is None else max(0.0, deadline - self.clock())
-            t = self.clock()
-            try:
-                if first is not None:
-                    completion, first = first, None  # the streamed reply, already whole
-                else:
-                    completion = _complete_within(self.mllm, current, schema, remaining)
-            except Exception as err:  # recorded as a failed step, never swallowed
-                outcome = Failure("mllm", _error_text(err))
-                break
-            finally:
-                timings["inference"] += self.clock() - t
-            if not isinstance(completion, Completion):
-                outcome = Failure(
-                    "mllm", f"the MLLM returned {type(completion).__name__}, not a Completion"
-                )
-                break
-            replies.append(completion.text)
-            fields["model"] = completion.model or fields.get("model")
-            usages.append(completion.usage)
-            t = self.clock()
-            try:
-                outcome = parse(completion.text)
-                break
-            except DecisionParseError as err:
-                problems.append(list(err.problems))
-                outcome = Failure("parse", "; ".join(err.problems))
-                current = self.library.render_reask(current, completion.text, err)
-            finally:
-                timings["parse"] += self.clock() - t
-        fields["usage"] = sum_usage(usages)
-        if isinstance(outcome, Failure) and outcome.kind == "parse":
-            outcome = Failure(
-                "parse",
-                f"no usable reply after {len(replies)} attempts; last problems: {outcome.message}",
+    def _act(self, command: Move | Stop | None) -> _Acted:
+        """Execute ``command``; a robot failure is returned as ``error`` (the episode ends)."""
+        if command is None:
+            return _Acted()
+        t = self.clock()
+        try:
+            result = self.robot.execute(command)
+        except Exception as err:  # a robot failure ends the episode, recorded
+            return _Acted(actuation_s=self.clock() - t, error=f"robot error: {error_text(err)}")
+        actuation = self.clock() - t
+        if not isinstance(result, MotionResult):
+            return _Acted(
+                actuation_s=actuation,
+                error=f"robot error: execute() returned {type(result).__name__}, not a MotionResult",
             )
-        return outcome
+        notes = []
+        if result.collided:
+            notes.append("the robot reported a collision")
+        if result.guard_stopped:
+            notes.append("the motion guard stopped the robot early")
+        short = isinstance(command, Move) and result.moved_m + 1e-6 < command.forward_m
+        if short and not result.collided:
+            assert isinstance(command, Move)
+            notes.append(
+                f"the robot moved {result.moved_m:.2f} m of the {command.forward_m:.2f} m asked"
+            )
+        pose = None
+        if isinstance(self.robot, PoseReporter):
+            try:
+                pose = self.robot.pose()
+                if not isinstance(pose, Pose):
+                    raise InvalidInputError(f"pose(): expected a Pose, got {type(pose).__name__}")
+            except Exception as err:  # the pose is optional; its failure is noted
+                pose = None
+                notes.append(f"pose unavailable: {error_text(err)}")
+        return _Acted(result, pose, tuple(notes), actuation)
+
+    # -- record --------------------------------------------------------------------
+
+    def _record(
+        self,
+        spec: PhaseSpec,
+        yaws: Sequence[float],
+        seen: _Seen | None,
+        prompt: Prompt | None,
+        decided: _Decided | None,
+        notes: list[str],
+        seconds: dict[str, float],
+        start: float,
+    ) -> StepRecord:
+        answer = None if decided is None else decided.answer
+        outcome = None if answer is None else answer.outcome
+        if decided is not None:
+            seconds.update(
+                inference=decided.answer.inference_s,
+                parse=decided.answer.parse_s,
+                actuation=decided.acted.actuation_s,
+            )
+        return StepRecord(
+            index=len(self._records),
+            phase=spec.name,
+            yaws_deg=list(yaws),
+            sentences=[] if seen is None else list(seen.description.sentences),
+            tags=[] if seen is None else seen.tags,
+            prompt_chars=0 if prompt is None else prompt.char_count,
+            prompt_images=0 if prompt is None else prompt.image_count,
+            replies=[] if answer is None else list(answer.replies),
+            problems=[] if answer is None else [list(p) for p in answer.problems],
+            decision=None if isinstance(outcome, Failure) else outcome,
+            failure=f"{outcome.kind}: {outcome.message}" if isinstance(outcome, Failure) else None,
+            command=None if decided is None else decided.step.command,
+            clamps=[] if decided is None else list(decided.step.clamps),
+            notes=notes,
+            motion=None if decided is None else decided.acted.motion,
+            pose=None if decided is None else decided.acted.pose,
+            model=None if answer is None else answer.model,
+            usage=None if answer is None else answer.usage,
+            timings=StageTimings(total=self.clock() - start, **seconds),
+            stream=None if answer is None else answer.stream,
+            done_reason=self._state.done_reason if self._state.done else None,
+        )
+
+    def _keep(self, record: StepRecord) -> None:
+        self._records.append(record)
+        if self._trace is not None:
+            self._trace.step(record)
+            if self._state.done:
+                self._trace.result(self.result())
+                self._close_trace()
+
+    def _end(self, notes: list[str], reason: str, *, stop: bool) -> None:
+        notes.append(reason)
+        self._state = dataclasses.replace(self._state, phase=Phase.DONE, done_reason=reason)
+        if stop:
+            self._send_stop(notes)
 
     def _remember(self, obstacles: ObstacleScan, motion: MotionResult | None) -> None:
         """Keep the obstacle points of the last observations, moved into the robot's new frame."""
@@ -773,52 +650,8 @@ class Navigator:
             remember_obstacles(scan, turned, moved) for scan in [obstacles, *self._memory][:keep]
         ]
 
-    def _act(
-        self, step: Transition, timings: dict[str, float], fields: dict[str, Any], notes: list[str]
-    ) -> MotionResult | None:
-        command = step.command
-        if command is None:
-            return None
-        t = self.clock()
-        try:
-            result = self.robot.execute(command)
-        except Exception as err:  # a robot failure ends the episode, recorded
-            raise _EpisodeEndedError(f"robot error: {_error_text(err)}") from err
-        finally:
-            timings["actuation"] = self.clock() - t
-        if not isinstance(result, MotionResult):
-            raise _EpisodeEndedError(
-                f"robot error: execute() returned {type(result).__name__}, not a MotionResult"
-            )
-        fields["motion"] = result
-        if result.collided:
-            notes.append("the robot reported a collision")
-        if result.guard_stopped:
-            notes.append("the motion guard stopped the robot early")
-        if (
-            isinstance(command, Move)
-            and result.moved_m + 1e-6 < command.forward_m
-            and not result.collided
-        ):
-            notes.append(
-                f"the robot moved {result.moved_m:.2f} m of the {command.forward_m:.2f} m asked"
-            )
-        if isinstance(self.robot, PoseReporter):
-            try:
-                pose = self.robot.pose()
-                if not isinstance(pose, Pose):
-                    raise InvalidInputError(f"pose(): expected a Pose, got {type(pose).__name__}")
-                fields["pose"] = pose
-            except Exception as err:  # the pose is optional; its failure is noted
-                notes.append(f"pose unavailable: {_error_text(err)}")
-        return result
-
     def _send_stop(self, notes: list[str]) -> None:
         try:
             self.robot.execute(Stop())
         except Exception as err:  # noted: the episode is already over
-            notes.append(f"sending Stop after the failure also failed: {_error_text(err)}")
-
-
-def _ended(state: State, reason: str) -> State:
-    return dataclasses.replace(state, phase=Phase.DONE, done_reason=reason)
+            notes.append(f"sending Stop after the failure also failed: {error_text(err)}")

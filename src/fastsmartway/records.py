@@ -29,7 +29,8 @@ from pydantic import (
 
 from .agent import Clamp
 from .decisions import DisambiguationDecision, InitialDecision, StepDecision
-from .errors import TraceError
+from .errors import DecisionParseError, InvalidInputError, TraceError
+from .phases import PHASES, Phase, ReplyRules, phase_named
 from .protocols import Command, MotionResult, Move, Pose, Stop, Usage
 
 __all__ = [
@@ -43,8 +44,12 @@ __all__ = [
     "read_trace",
 ]
 
-FORMAT = "fastsmartway-trace/2"
-"""The trace format written; version 2 has typed decision, command, motion and pose fields."""
+FORMAT = "fastsmartway-trace/3"
+"""The trace format written; version 2 has typed decision, command, motion and pose fields,
+version 3 spells the disambiguation phase as everywhere else ("disambiguation")."""
+
+READABLE_FORMATS = ("fastsmartway-trace/2", FORMAT)
+"""The trace formats :func:`read_trace` reads (a /2 trace's "disambiguate" reads as the phase)."""
 
 STAGES = ("perception", "describe", "tagging", "prompt", "inference", "parse", "actuation")
 
@@ -114,11 +119,13 @@ class StreamTimings(_Record):
     complete_s: float = 0.0
 
 
-_DECISION_TYPES: dict[str, type[BaseModel]] = {
-    "initial": InitialDecision,
-    "step": StepDecision,
-    "disambiguate": DisambiguationDecision,
-}
+def _phase_name(value: Any) -> Any:
+    if isinstance(value, (str, Phase)):
+        try:
+            return phase_named(value, legacy=True).value
+        except InvalidInputError as err:
+            raise ValueError(str(err)) from None
+    return value
 
 
 class StepRecord(_Record):
@@ -150,7 +157,7 @@ class StepRecord(_Record):
     """
 
     index: int
-    phase: Literal["initial", "step", "disambiguate"]
+    phase: Annotated[Literal["initial", "step", "disambiguation"], BeforeValidator(_phase_name)]
     yaws_deg: list[float]
     sentences: list[str] = Field(default_factory=list)
     tags: list[list[str]] = Field(default_factory=list)
@@ -175,22 +182,29 @@ class StepRecord(_Record):
     @classmethod
     def _decision_of_phase(cls, value: Any, info: ValidationInfo) -> Any:
         # a decision read back from JSON is validated as its phase's type, with the
-        # optional keys it carries (Prediction, Confuse) telling which mechanisms were on;
-        # a decision the parser made is already valid for what was asked
+        # optional keys it carries (Prediction, Confuse) telling which mechanisms were on and
+        # an Instruction Progress that may be empty (the lean profile's, docs/design.md,
+        # "Traces"); a decision the parser made is already valid for what was asked
         phase = info.data.get("phase")
-        model = _DECISION_TYPES.get(phase) if isinstance(phase, str) else None
+        spec = PHASES[Phase(phase)] if isinstance(phase, str) else None
         if value is None:
             return None
-        if model is not None and isinstance(value, model):
+        if spec is not None and type(value) is spec.decision_type:
             return value
-        if model is None or not isinstance(value, dict):
+        if spec is None or not isinstance(value, dict):
             raise ValueError(f"expected a decision object of phase {phase!r}")
-        context = {
-            "n_images": 1000,
-            "fpbr": "Prediction" in value,
-            "disambiguation": "Confuse" in value,
-        }
-        return model.model_validate_json(json.dumps(value), context=context)
+        rules = ReplyRules(
+            1000,
+            fpbr="Prediction" in value,
+            disambiguation="Confuse" in value,
+            lean=spec.profiled,
+        )
+        try:
+            return spec.parse(json.dumps(value), rules)
+        except DecisionParseError as err:
+            raise ValueError(
+                f"not a valid {spec.name} decision: {'; '.join(err.problems)}"
+            ) from None
 
     def comparable(self) -> dict[str, Any]:
         """The record without its timings: what a replay must reproduce exactly."""
@@ -373,7 +387,7 @@ def read_trace(path: str | os.PathLike[str]) -> Trace:
         kind = obj.get("type") if isinstance(obj, dict) else None
         try:
             if number == 1:
-                if kind != "header" or obj.get("format") != FORMAT:
+                if kind != "header" or obj.get("format") not in READABLE_FORMATS:
                     raise TraceError(
                         f"{file}:1: expected a {FORMAT} header, got {raw[:80].decode('utf-8', 'replace')!r}"
                     )

@@ -26,9 +26,10 @@ import numpy.typing as npt
 from .actions import ACTION_OPTIONS, OPTIONS
 from .camera import View
 from .chat import ImagePart, Message, Part, Prompt, TextPart
-from .decisions import Subgoal, UpdatedHistory, reply_keys
+from .decisions import Subgoal, UpdatedHistory
 from .describe import SpatialDescription, direction_label
 from .errors import DecisionParseError, InvalidInputError, TemplateError
+from .phases import PHASES, TAGGING, Phase, ReplyRules
 
 __all__ = [
     "DisambiguationContext",
@@ -114,13 +115,15 @@ class InitialContext:
     """The first step: the instruction and a panorama (12 views in the paper).
 
     ``fpbr`` and ``disambiguation`` switch the two uncertainty-aware
-    mechanisms on or off in the shared task description.
+    mechanisms on or off in the shared task description; ``clamped`` says whether the
+    robot clamps forward motions (as :class:`StepContext`).
     """
 
     instruction: str
     observation: Observation
     fpbr: bool = True
     disambiguation: bool = True
+    clamped: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,6 +140,8 @@ class StepContext:
             the previous decision; the prediction is shown only with FPBR.
         options: the offered option letters, a subset of ``"ABCDE"``.
         step_index: 1 for the first frontal step.
+        clamped: the robot clamps every forward motion (the ``safe`` motion profile): the
+            task description then says so; under the paper's profile it does not.
         profile: ``"paper"`` (the paper's reply) or ``"lean"``: the same keys,
             a concise Thought and Prediction, and Instruction Progress listing
             only the subgoals whose status changed (``docs/latency.md``).
@@ -154,6 +159,7 @@ class StepContext:
     fpbr: bool = True
     disambiguation: bool = True
     profile: str = "paper"
+    clamped: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +173,7 @@ class DisambiguationContext:
     fpbr: bool = True
     disambiguation: bool = True
     previous_thought: str | None = None
+    clamped: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -280,6 +287,13 @@ class PromptLibrary:
         except RecursionError as err:
             raise TemplateError(name, "the template includes or calls itself without end") from err
 
+    def _phase_prompt(
+        self, phase: Phase, variables: dict[str, Any], observation: Observation, rules: ReplyRules
+    ) -> Prompt:
+        spec = PHASES[phase]
+        images = self._images(observation)[1]
+        return self._prompt(spec.template, variables, images, spec.name, spec.reply_keys(rules))
+
     def _prompt(
         self,
         name: str,
@@ -345,12 +359,12 @@ class PromptLibrary:
             return "", []
         return history.trajectory_summary, list(history.instruction_progress)
 
-    def _common(self, context: Any, phase: str, options: str = OPTIONS) -> dict[str, Any]:
+    def _common(self, context: Any, phase: Phase, options: str = OPTIONS) -> dict[str, Any]:
         _check(context.instruction, str, "instruction")
         _check(context.observation, Observation, "observation")
         items, _ = self._images(context.observation)
         return {
-            "phase": phase,
+            "phase": phase.value,
             "instruction": context.instruction.strip(),
             "images": items,
             "sentences": list(context.observation.sentences),
@@ -360,16 +374,15 @@ class PromptLibrary:
             "disambiguation": bool(context.disambiguation),
             "order": self.order,
             "profile": getattr(context, "profile", "paper"),
+            "clamped": bool(context.clamped),
         }
 
     def render_initial(self, context: InitialContext) -> Prompt:
         """The first-step prompt: task description, instruction, panorama images, tags, sentences."""
         _check(context, InitialContext, "the initial prompt")
-        variables = self._common(context, "initial")
-        keys = reply_keys("initial")
-        return self._prompt(
-            "initial.j2", variables, self._images(context.observation)[1], "initial", keys
-        )
+        variables = self._common(context, Phase.INITIAL)
+        rules = ReplyRules(len(context.observation.images))
+        return self._phase_prompt(Phase.INITIAL, variables, context.observation, rules)
 
     def render_step(self, context: StepContext) -> Prompt:
         """A frontal-step prompt: the three images, sentences, options and the carried context."""
@@ -387,7 +400,7 @@ class PromptLibrary:
             raise InvalidInputError(
                 f"StepContext.observation: expected 3 frontal images, got {len(context.observation.images)}"
             )
-        variables = self._common(context, "step", options)
+        variables = self._common(context, Phase.STEP, options)
         summary, progress = self._progress(context.history)
         variables.update(
             step_index=context.step_index,
@@ -398,29 +411,21 @@ class PromptLibrary:
             trajectory_summary=summary,
             instruction_progress=progress,
         )
-        keys = reply_keys("step", fpbr=context.fpbr, disambiguation=context.disambiguation)
-        return self._prompt(
-            "step.j2", variables, self._images(context.observation)[1], "step", keys
-        )
+        rules = ReplyRules(3, fpbr=bool(context.fpbr), disambiguation=bool(context.disambiguation))
+        return self._phase_prompt(Phase.STEP, variables, context.observation, rules)
 
     def render_disambiguation(self, context: DisambiguationContext) -> Prompt:
         """A Disambiguation prompt: like the initial one, plus the history and the paper's three asks."""
         _check(context, DisambiguationContext, "the disambiguation prompt")
-        variables = self._common(context, "disambiguation")
+        variables = self._common(context, Phase.DISAMBIGUATION)
         summary, progress = self._progress(context.history)
         variables.update(
             trajectory_summary=summary,
             instruction_progress=progress,
             previous_thought=context.previous_thought,
         )
-        keys = reply_keys("disambiguation")
-        return self._prompt(
-            "disambiguation.j2",
-            variables,
-            self._images(context.observation)[1],
-            "disambiguation",
-            keys,
-        )
+        rules = ReplyRules(len(context.observation.images))
+        return self._phase_prompt(Phase.DISAMBIGUATION, variables, context.observation, rules)
 
     def render_tagging(self, context: TaggingContext) -> Prompt:
         """The MLLM tagger's prompt: every image in one request."""
@@ -432,7 +437,20 @@ class PromptLibrary:
             raise InvalidInputError("TaggingContext.images: expected at least one image, got none")
         items = [{"index": i, "label": f"Image {i}"} for i in range(1, len(parts) + 1)]
         variables = {"images": items, "max_tags": context.max_tags}
-        return self._prompt("tagging.j2", variables, parts, "tagging")
+        return self._prompt("tagging.j2", variables, parts, TAGGING)
+
+    def render(self, context: InitialContext | StepContext | DisambiguationContext) -> Prompt:
+        """The decision prompt of ``context``'s phase (the context's type says which)."""
+        if isinstance(context, InitialContext):
+            return self.render_initial(context)
+        if isinstance(context, StepContext):
+            return self.render_step(context)
+        if isinstance(context, DisambiguationContext):
+            return self.render_disambiguation(context)
+        raise InvalidInputError(
+            "context: expected an InitialContext, StepContext or DisambiguationContext, "
+            f"got {type(context).__name__}"
+        )
 
     def render_reask(self, prompt: Prompt, raw_reply: str, error: DecisionParseError) -> Prompt:
         """``prompt`` followed by the model's reply and a correction listing the problems.

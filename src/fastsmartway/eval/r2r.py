@@ -95,49 +95,54 @@ def load_r2r_ce(
     """
     file = Path(episodes_path)
     data = _Fields(file, "top level", _read_json(file))
-    raw_episodes = data.get("episodes", list)
     episodes = []
     seen: set[str] = set()
-    for index, raw in enumerate(raw_episodes):
-        fields = _Fields(file, f"episode #{index}", raw)
-        episode_id = fields.get("episode_id", (int, str))
-        fields.where = f"episode {episode_id}"
-        if str(episode_id) in seen:
-            fields.fail("episode_id", "appears more than once")
-        seen.add(str(episode_id))
-        goals = fields.get("goals", list)
-        if not goals:
-            fields.fail("goals", "expected at least one goal")
-        goal = _Fields(file, f"episode {episode_id}, goals[0]", goals[0])
-        instruction = _Fields(
-            file, f"episode {episode_id}, instruction", fields.get("instruction", dict)
-        )
-        info = fields.get("info", dict, optional=True) or {}
-        geodesic = info.get("geodesic_distance")
-        if geodesic is not None and (
-            isinstance(geodesic, bool) or not isinstance(geodesic, (int, float))
-        ):
-            fields.fail("info", f"expected a numeric geodesic_distance, got {geodesic!r}")
-        radius = goal.get("radius", (int, float), optional=True)
-        trajectory = fields.get("trajectory_id", int, optional=True)
-        rotation = fields.vector("start_rotation", 4)
-        episodes.append(
-            Episode(
-                episode_id=episode_id,
-                scene_id=fields.get("scene_id", str),
-                start_position=fields.vector("start_position", 3),  # type: ignore[arg-type]
-                start_rotation=rotation,  # type: ignore[arg-type]
-                goal_position=goal.vector("position", 3),  # type: ignore[arg-type]
-                goal_radius=None if radius is None else float(radius),
-                reference_path=fields.vectors("reference_path"),
-                instruction=instruction.get("instruction_text", str),
-                geodesic_distance=None if geodesic is None else float(geodesic),
-                trajectory_id=trajectory,
+    for index, raw in enumerate(data.get("episodes", list)):
+        episode = _episode(_Fields(file, f"episode #{index}", raw))
+        if str(episode.episode_id) in seen:
+            raise DatasetError(
+                f"{file}: episode {episode.episode_id}, key 'episode_id': appears more than once"
             )
-        )
-    if gt_path is None:
-        return episodes
-    gt_file = Path(gt_path)
+        seen.add(str(episode.episode_id))
+        episodes.append(episode)
+    return episodes if gt_path is None else _join_gt(episodes, file, Path(gt_path), strict_gt)
+
+
+def _episode(fields: _Fields) -> Episode:
+    """One episode of a VLN-CE file."""
+    file = fields.file
+    episode_id = fields.get("episode_id", (int, str))
+    fields.where = f"episode {episode_id}"
+    goals = fields.get("goals", list)
+    if not goals:
+        fields.fail("goals", "expected at least one goal")
+    goal = _Fields(file, f"episode {episode_id}, goals[0]", goals[0])
+    instruction = _Fields(
+        file, f"episode {episode_id}, instruction", fields.get("instruction", dict)
+    )
+    info = fields.get("info", dict, optional=True) or {}
+    geodesic = info.get("geodesic_distance")
+    if geodesic is not None and (
+        isinstance(geodesic, bool) or not isinstance(geodesic, (int, float))
+    ):
+        fields.fail("info", f"expected a numeric geodesic_distance, got {geodesic!r}")
+    radius = goal.get("radius", (int, float), optional=True)
+    return Episode(
+        episode_id=episode_id,
+        scene_id=fields.get("scene_id", str),
+        start_position=fields.vector("start_position", 3),  # type: ignore[arg-type]
+        start_rotation=fields.vector("start_rotation", 4),  # type: ignore[arg-type]
+        goal_position=goal.vector("position", 3),  # type: ignore[arg-type]
+        goal_radius=None if radius is None else float(radius),
+        reference_path=fields.vectors("reference_path"),
+        instruction=instruction.get("instruction_text", str),
+        geodesic_distance=None if geodesic is None else float(geodesic),
+        trajectory_id=fields.get("trajectory_id", int, optional=True),
+    )
+
+
+def _join_gt(episodes: list[Episode], file: Path, gt_file: Path, strict_gt: bool) -> list[Episode]:
+    """The episodes with their ground-truth ``locations``."""
     gt = _read_json(gt_file)
     if not isinstance(gt, dict):
         raise DatasetError(

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera import View
 from ..describe import column_distances
 from ..episode import Episode, habitat_forward, yaw_to_habitat_rotation
 from .environment import HabitatEnvironment
@@ -27,11 +28,21 @@ class Check:
 def run_checks(env: HabitatEnvironment, episode: Episode) -> list[Check]:
     """Load ``episode``'s scene and check depth units, yaw sign, camera height, geodesic
     distance and the forward step on the real simulator (or a stand-in)."""
-    checks: list[Check] = []
     env.reset(episode)
+    view = env.observe([0.0])[0]
+    return [
+        *_depth_checks(env, episode, view),
+        _yaw_check(env, episode),
+        _height_check(env, view),
+        _geodesic_check(env, episode),
+        _step_check(env),
+    ]
+
+
+def _depth_checks(env: HabitatEnvironment, episode: Episode, view: View) -> list[Check]:
+    checks: list[Check] = []
     start, rotation = list(episode.start_position), list(episode.start_rotation)
     # depth in metres: the describer's forward distance against the navmesh's free run ahead
-    view = env.observe([0.0])[0]
     scan = column_distances(view)
     middle = scan.distance_m[len(scan.distance_m) // 2 - 2 : len(scan.distance_m) // 2 + 3]
     described = float(np.nanmin(middle)) if np.isfinite(middle).any() else math.nan
@@ -51,6 +62,11 @@ def run_checks(env: HabitatEnvironment, episode: Episode) -> list[Check]:
         f"described {described:.2f} m, navmesh free {free:.2f} m",
         not math.isnan(described) and free <= described + 0.5,
     ))  # fmt: skip
+    return checks
+
+
+def _yaw_check(env: HabitatEnvironment, episode: Episode) -> Check:
+    start, rotation = list(episode.start_position), list(episode.start_rotation)
     # yaw sign: the view at +90 (left) equals the view after turning the agent +90 (CCW)
     left = env.observe([90.0])[0]
     yaw = math.degrees(2.0 * math.atan2(rotation[1], rotation[3]))
@@ -60,45 +76,54 @@ def run_checks(env: HabitatEnvironment, episode: Episode) -> list[Check]:
     assert left.depth is not None
     assert turned.depth is not None
     difference = float(np.nanmean(np.abs(np.nan_to_num(left.depth) - np.nan_to_num(turned.depth))))
-    checks.append(Check(
+    return Check(
         "yaw sign: view at +90 = agent turned +90 (CCW, left)",
         "mean depth difference < 0.05 m",
         f"{difference:.3f} m",
         difference < 0.05,
-    ))  # fmt: skip
+    )
+
+
+def _height_check(env: HabitatEnvironment, view: View) -> Check:
+    assert view.depth is not None
     # camera height: the floor in the lowest row of a level camera lies h / slope ahead
     k = env.depth_intrinsics
     bottom = view.depth[k.height - 1]
     floor = float(np.nanmedian(np.where(np.isfinite(bottom) & (bottom > 0), bottom, np.nan)))
     height = floor * (k.height - 1 - k.cy) / k.fy
-    checks.append(Check(
+    return Check(
         "camera height from the floor in the lowest row",
         f"{env.config.height_m:.2f} m +- 0.10",
         f"{height:.2f} m",
         abs(height - env.config.height_m) <= 0.10,
-    ))  # fmt: skip
+    )
+
+
+def _geodesic_check(env: HabitatEnvironment, episode: Episode) -> Check:
     # geodesic distance against the episode's own
     measured = env.geodesic_distance(episode.start_position, episode.goal_position)
     given = episode.geodesic_distance or 0.0
-    checks.append(Check(
+    return Check(
         "start-goal geodesic vs the episode's info",
         "within 1%" if given else "(episode has none)",
         f"{measured:.3f} m vs {given:.3f} m" if given else f"{measured:.3f} m",
         (bool(given) and abs(measured - float(given)) <= 0.01 * float(given)) or not given,
-    ))  # fmt: skip
+    )
+
+
+def _step_check(env: HabitatEnvironment) -> Check:
     # the forward step
     from ..protocols import Move
 
     before = np.asarray(env.position())
     result = env.execute(Move(0.0, env.config.forward_step_m))
     step = float(np.linalg.norm(np.asarray(env.position()) - before))
-    checks.append(Check(
+    return Check(
         "one forward step",
         f"{env.config.forward_step_m:.2f} m (or less, reported as a collision)",
         f"{step:.3f} m{' (collided)' if result.collided else ''}",
         abs(step - env.config.forward_step_m) < 0.01 or result.collided,
-    ))  # fmt: skip
-    return checks
+    )
 
 
 def table(checks: list[Check], where: str) -> str:

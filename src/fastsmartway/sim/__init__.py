@@ -13,9 +13,10 @@ from __future__ import annotations
 from .baselines import GroundTruthTagger, OracleMLLM, RandomMLLM
 from .environment import ProceduralEnvironment, procedural_episodes
 from .episodes import generate_episode, shortest_path
+from .generate import generate_scene
 from .grid import OccupancyGrid
 from .maps import draw_map
-from .scene import Box, Room, Scene, SceneError, generate_scene
+from .scene import Box, Room, Scene, SceneError
 from .simulator import Simulator
 
 __all__ = [

@@ -8,7 +8,7 @@ from ..episode import Episode
 from ..errors import InvalidInputError
 from ..protocols import Robot, Sensor
 from .episodes import generate_episode
-from .scene import generate_scene
+from .generate import generate_scene
 from .simulator import Simulator
 
 __all__ = ["ProceduralEnvironment", "procedural_episodes"]

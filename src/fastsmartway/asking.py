@@ -1,0 +1,222 @@
+"""Asking the MLLM for one decision: whole replies with re-asks under a deadline, or a streamed
+reply whose action keys start the motion early; each returns a frozen answer.
+
+The navigator decides what an answer means for the robot; nothing here moves it.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from .agent import Failure
+from .chat import Prompt
+from .errors import DecisionParseError, DecisionTimeoutError
+from .phases import Decision
+from .protocols import MLLM, Completion, Usage
+from .reader import ReplyReader
+from .records import StreamTimings, sum_usage
+
+__all__ = ["Answer", "Streamed", "ask", "complete_within", "error_text", "stream_reply"]
+
+Clock = Callable[[], float]
+Parse = Callable[[str], Decision]
+Reask = Callable[[Prompt, str, DecisionParseError], Prompt]
+
+
+def error_text(err: BaseException) -> str:
+    """``"TypeName: message"``, the form every recorded failure takes."""
+    return f"{type(err).__name__}: {err}"
+
+
+@dataclass(frozen=True, slots=True)
+class Answer:
+    """What asking gave: the outcome, every raw reply and its problems, tokens, seconds.
+
+    ``outcome`` is the parsed decision, a :class:`~fastsmartway.Failure`, or None when the
+    motion started on a streamed reply's action keys and the rest of the reply was unusable
+    (``problems`` then says why).
+    """
+
+    outcome: Decision | Failure | None
+    replies: tuple[str, ...] = ()
+    problems: tuple[tuple[str, ...], ...] = ()
+    usage: Usage | None = None
+    model: str | None = None
+    inference_s: float = 0.0
+    parse_s: float = 0.0
+    stream: StreamTimings | None = None
+
+
+def complete_within(
+    mllm: MLLM, prompt: Prompt, schema: dict[str, Any] | None, deadline_s: float | None
+) -> Any:
+    """``mllm.complete(...)``, given up on after ``deadline_s`` seconds (None: no deadline).
+
+    A call past its deadline keeps running in its daemon thread (Python cannot
+    stop it); its answer, if it ever comes, is dropped.
+    """
+    if deadline_s is None:
+        return mllm.complete(prompt, response_schema=schema)
+    box: dict[str, Any] = {}
+
+    def call() -> None:
+        try:
+            box["value"] = mllm.complete(prompt, response_schema=schema)
+        except BaseException as err:  # handed to the caller's thread below
+            box["error"] = err
+
+    worker = threading.Thread(target=call, name="fastsmartway-decision", daemon=True)
+    worker.start()
+    worker.join(deadline_s)
+    if worker.is_alive():
+        raise DecisionTimeoutError(f"the MLLM gave no answer within {deadline_s:g} s")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def ask(
+    mllm: MLLM,
+    prompt: Prompt,
+    schema: dict[str, Any] | None,
+    parse: Parse,
+    reask: Reask,
+    *,
+    attempts: int,
+    deadline_s: float | None,
+    clock: Clock,
+    first: Completion | None = None,
+) -> Answer:
+    """Ask until a reply parses, at most ``attempts`` times, each unusable reply answered
+    with a re-ask listing its problems; all within ``deadline_s`` seconds.
+
+    ``first``: a whole reply already had (a streamed one), judged as the first attempt.
+    """
+    replies: list[str] = []
+    problems: list[tuple[str, ...]] = []
+    usages: list[Usage | None] = []
+    model: str | None = None
+    inference = parsing = 0.0
+    current = prompt
+    outcome: Decision | Failure = Failure("mllm", "no attempt was made")
+    deadline = None if deadline_s is None else clock() + deadline_s
+    for _attempt in range(attempts):
+        remaining = None if deadline is None else max(0.0, deadline - clock())
+        t = clock()
+        try:
+            if first is not None:
+                completion, first = first, None
+            else:
+                completion = complete_within(mllm, current, schema, remaining)
+        except Exception as err:  # recorded as a failed step, never swallowed
+            outcome = Failure("mllm", error_text(err))
+            break
+        finally:
+            inference += clock() - t
+        if not isinstance(completion, Completion):
+            outcome = Failure(
+                "mllm", f"the MLLM returned {type(completion).__name__}, not a Completion"
+            )
+            break
+        replies.append(completion.text)
+        model = completion.model or model
+        usages.append(completion.usage)
+        t = clock()
+        try:
+            outcome = parse(completion.text)
+            break
+        except DecisionParseError as err:
+            problems.append(tuple(err.problems))
+            outcome = Failure("parse", "; ".join(err.problems))
+            current = reask(current, completion.text, err)
+        finally:
+            parsing += clock() - t
+    if isinstance(outcome, Failure) and outcome.kind == "parse":
+        outcome = Failure(
+            "parse",
+            f"no usable reply after {len(replies)} attempts; last problems: {outcome.message}",
+        )
+    return Answer(
+        outcome, tuple(replies), tuple(problems), sum_usage(usages), model, inference, parsing
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Streamed:
+    """What streaming one reply gave.
+
+    Attributes:
+        early: the decision the motion was started on (its action keys), or None.
+        text: the reply's text as it arrived.
+        completion: the whole reply, when the stream ended cleanly.
+        error: the stream's error, when it failed.
+        inference_s: seconds from the request to the reply's end.
+        timings: to the first text, to the action, to the end.
+    """
+
+    early: Decision | None
+    text: str
+    completion: Completion | None
+    error: BaseException | None
+    inference_s: float
+    timings: StreamTimings
+
+
+def stream_reply(
+    mllm: Any,
+    prompt: Prompt,
+    schema: dict[str, Any] | None,
+    reader: ReplyReader,
+    clock: Clock,
+    on_action: Callable[[Decision], None],
+) -> Streamed:
+    """Stream the reply into ``reader``; call ``on_action`` once, as soon as the action keys
+    are whole and valid (``docs/latency.md``), and read the rest while it acts.
+
+    Action keys that do not make a valid decision are not acted on: the whole reply is then
+    judged as usual. An exception of ``on_action`` ends the stream and is raised.
+    """
+    first_token: float | None = None
+    action_at: float | None = None
+    early: Decision | None = None
+    early_failed = False
+    error: BaseException | None = None
+    acting: BaseException | None = None
+    stream: Any = None
+    start = clock()
+    try:
+        stream = mllm.stream(prompt, response_schema=schema)
+        for delta in stream:
+            if first_token is None:
+                first_token = clock() - start
+            reader.feed(delta if isinstance(delta, str) else "")
+            if early is not None or early_failed or not reader.action_complete:
+                continue
+            try:
+                decision = reader.action()
+            except DecisionParseError:
+                early_failed = True  # judged with the whole reply, as usual
+                continue
+            assert decision is not None
+            action_at = clock() - start
+            early = decision
+            try:
+                on_action(decision)
+            except BaseException as err:  # raised below, once the stream is closed
+                acting = err
+                break
+    except Exception as err:  # a stream error: typed, recorded by the caller
+        error = err
+    finally:
+        close = getattr(stream, "close", None)
+        if (acting is not None or error is not None) and callable(close):
+            close()
+    if acting is not None:
+        raise acting
+    ended = clock() - start
+    completion = stream.completion if error is None and stream is not None else None
+    timings = StreamTimings(first_token_s=first_token, action_s=action_at, complete_s=ended)
+    return Streamed(early, reader.text, completion, error, ended, timings)
