@@ -44,6 +44,8 @@ class FakeServer:
         self.script = list(script)
         self.requests = []
         self.default = None
+        self.models = None  # the GET /models action; None: 404, as a server without the list
+        self.responder = None  # body -> action, for requests past the script (after default)
         self._lock = threading.Lock()
         server = self
 
@@ -52,6 +54,15 @@ class FakeServer:
 
             def log_message(self, *args):
                 pass
+
+            def do_GET(self):
+                with server._lock:
+                    server.requests.append(
+                        {"method": "GET", "path": urlsplit(self.path).path,
+                         "headers": dict(self.headers.items()), "body": None}
+                    )  # fmt: skip
+                    action = server.models
+                self.act(action or ("json", 404, {"error": {"message": "not found"}}, {}))
 
             def do_POST(self):
                 length = int(self.headers.get("Content-Length", 0))
@@ -67,6 +78,8 @@ class FakeServer:
                         }
                     )
                     action = server.script.pop(0) if server.script else server.default
+                    if action is None and server.responder is not None:
+                        action = server.responder(server.requests[-1]["body"])
                 if action is None:
                     action = ("json", 500, {"error": {"message": "script exhausted"}}, {})
                 self.act(action)

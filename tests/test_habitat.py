@@ -279,5 +279,6 @@ def test_cli_eval_r2r_ce_and_habitat_check(scenes, tmp_path):
          "--no-progress", "--out", str(tmp_path / "o2")],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
-    assert missing.returncode == 0  # every episode is an error row, reported
+    assert missing.returncode == 3  # every episode is an error row: the distinct status
+    assert "2 of 2 episode runs ended on an infrastructure error" in missing.stderr
     assert json.loads((tmp_path / "o2" / "report.json").read_text())["errors"] == 2

@@ -16,6 +16,7 @@ PUBLIC = [
     "AgentConfig",
     "AuthenticationError",
     "BadResponseError",
+    "CapReachedError",
     "Clamp",
     "ColumnScan",
     "Command",

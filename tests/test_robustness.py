@@ -514,18 +514,23 @@ def test_cli_accepts_upper_case_suffixes(tmp_path):
 
 
 def test_eval_with_every_request_unauthorised_exits_non_zero(tmp_path):
-    """A wrong key for every request: eval exits 2 saying so (it exited 0)."""
+    """A wrong key for every request, preflight skipped: every run is an error row (never a
+    scored failure), eval exits 3 and says which error, once (it exited 0)."""
     with FakeServer() as server:
         server.default = ("json", 401, {"error": {"message": "bad key"}}, {})
         env = {"FASTSMARTWAY_MODEL": "m", "OPENAI_BASE_URL": server.url, "OPENAI_API_KEY": "sk-x",
                "PATH": "/usr/bin:/bin"}  # fmt: skip
         done = subprocess.run(
             [sys.executable, "-m", "fastsmartway.cli", "eval", "--episodes", "2", "--no-progress",
-             "--out", str(tmp_path / "ev")],
+             "--no-preflight", "--out", str(tmp_path / "ev")],
             capture_output=True, text=True, env=env, timeout=300,
         )  # fmt: skip
-    assert done.returncode == 2, done.stderr
-    assert "authentication" in done.stderr
+    assert done.returncode == 3, done.stderr
+    assert "2 of 2 episode runs ended on an infrastructure error" in done.stderr
+    assert "AuthenticationError" in done.stderr
+    report = json.loads((tmp_path / "ev" / "report.json").read_text())
+    assert report["finished"] == 0
+    assert {r["error_type"] for r in report["rows"]} == {"AuthenticationError"}
 
 
 def test_random_baseline_runs_are_identical_across_processes(tmp_path):

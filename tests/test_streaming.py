@@ -468,7 +468,7 @@ def test_lean_profile_prompts_parses_and_merges():
 
 def test_cached_tokens_reach_the_step_record():
     """prompt_tokens_details.cached_tokens flows from the server into StepRecord.usage."""
-    body = completion(replies.initial(1))
+    body = completion(replies.initial(1), usage=(2000, 60, 2060))
     body["usage"]["prompt_tokens_details"] = {"cached_tokens": 1024}
     with (
         FakeServer(

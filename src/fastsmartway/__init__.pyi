@@ -75,6 +75,7 @@ from .episode import (
 from .errors import (
     AuthenticationError as AuthenticationError,
     BadResponseError as BadResponseError,
+    CapReachedError as CapReachedError,
     DatasetError as DatasetError,
     DecisionParseError as DecisionParseError,
     DecisionTimeoutError as DecisionTimeoutError,

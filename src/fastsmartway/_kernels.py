@@ -180,28 +180,33 @@ def scan_columns(depths, tables, params, bottom_half, min_h, max_h, max_range):
     ``((u - cx) / fx) ** 2``. They depend only on the camera, so the caller
     computes them once per camera.
 
-    Returns ``(azimuth_rad, distance_m)``, each of length ``sum(W_i)``, views
-    concatenated in order. ``distance_m`` is the minimum ground-plane
+    Returns ``(azimuth_rad, distance_m, offset_rad, starts)``: the first three of length
+    ``sum(W_i)``, views concatenated in order (``offset_rad``: each column's angle off its
+    view's axis, row 0 of its table), and ``starts`` the ``len(depths) + 1`` boundaries (view
+    ``i``'s columns are ``starts[i]:starts[i + 1]``). ``distance_m`` is the minimum ground-plane
     distance over the column's obstacle points (valid pixels with depth
     within ``max_range`` whose height above the floor lies in
     ``[min_h, max_h]``), ``max_range`` where the column has valid pixels but
     no obstacle, NaN where it has no valid pixel; clipped to ``max_range``.
     """
-    total = 0
-    for i in range(len(depths)):
-        total += depths[i].shape[1]
+    n_views = len(depths)
+    starts = np.zeros(n_views + 1, np.int64)
+    for i in range(n_views):
+        starts[i + 1] = starts[i] + depths[i].shape[1]
+    total = starts[n_views]
     azimuth = np.empty(total, np.float64)
     distance = np.empty(total, np.float64)
-    start = 0
-    for i in range(len(depths)):
+    offset = np.empty(total, np.float64)
+    for i in range(n_views):
         table = tables[i]
         yaw = wrap_rad(params[i][6])
         values = _view_distances(depths[i], table, params[i], bottom_half, min_h, max_h, max_range)
+        start = starts[i]
         for u in range(values.shape[0]):
             azimuth[start + u] = _azimuth(yaw, table[0, u])
             distance[start + u] = values[u]
-        start += values.shape[0]
-    return azimuth, distance
+            offset[start + u] = table[0, u]
+    return azimuth, distance, offset, starts
 
 
 @njit(cache=True, nogil=True)

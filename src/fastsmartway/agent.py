@@ -176,10 +176,12 @@ class AgentConfig:
 
 @dataclass(frozen=True, slots=True)
 class Failure:
-    """A step whose decision could not be had: ``kind`` is ``"mllm"`` or ``"parse"``."""
+    """A step whose decision could not be had: ``kind`` is ``"mllm"`` or ``"parse"``;
+    ``error_type`` names the exception's class when an exception caused it."""
 
     kind: str
     message: str
+    error_type: str | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -48,6 +48,7 @@ class Answer:
     inference_s: float = 0.0
     parse_s: float = 0.0
     stream: StreamTimings | None = None
+    notes: tuple[str, ...] = ()
 
 
 def complete_within(
@@ -98,32 +99,29 @@ def ask(
     replies: list[str] = []
     problems: list[tuple[str, ...]] = []
     usages: list[Usage | None] = []
-    model: str | None = None
-    inference = parsing = 0.0
-    current = prompt
+    notes: list[str] = []
+    model, current, inference, parsing = None, prompt, 0.0, 0.0
     outcome: Decision | Failure = Failure("mllm", "no attempt was made")
     deadline = None if deadline_s is None else clock() + deadline_s
     for _attempt in range(attempts):
         remaining = None if deadline is None else max(0.0, deadline - clock())
         t = clock()
-        try:
-            if first is not None:
-                completion, first = first, None
-            else:
-                completion = complete_within(mllm, current, schema, remaining)
+        try:  # the first attempt may be a whole reply already had
+            completion = first or complete_within(mllm, current, schema, remaining)
+            first = None
         except Exception as err:  # recorded as a failed step, never swallowed
-            outcome = Failure("mllm", error_text(err))
+            outcome = Failure("mllm", error_text(err), type(err).__name__)
             break
         finally:
             inference += clock() - t
         if not isinstance(completion, Completion):
-            outcome = Failure(
-                "mllm", f"the MLLM returned {type(completion).__name__}, not a Completion"
-            )
+            outcome = Failure("mllm", f"the MLLM returned {type(completion).__name__}, "
+                              "not a Completion", "TypeError")  # fmt: skip
             break
         replies.append(completion.text)
         model = completion.model or model
         usages.append(completion.usage)
+        notes.extend(completion.notes)
         t = clock()
         try:
             outcome = parse(completion.text)
@@ -134,14 +132,18 @@ def ask(
             current = reask(current, completion.text, err)
         finally:
             parsing += clock() - t
-    if isinstance(outcome, Failure) and outcome.kind == "parse":
-        outcome = Failure(
-            "parse",
-            f"no usable reply after {len(replies)} attempts; last problems: {outcome.message}",
-        )
     return Answer(
-        outcome, tuple(replies), tuple(problems), sum_usage(usages), model, inference, parsing
-    )
+        _final(outcome, len(replies)), tuple(replies), tuple(problems), sum_usage(usages), model,
+        inference, parsing, notes=tuple(notes),
+    )  # fmt: skip
+
+
+def _final(outcome: Decision | Failure, attempts: int) -> Decision | Failure:
+    """The outcome as recorded: a parse failure says how many replies were tried."""
+    if isinstance(outcome, Failure) and outcome.kind == "parse":
+        message = f"no usable reply after {attempts} attempts; last problems: {outcome.message}"
+        return Failure("parse", message)
+    return outcome
 
 
 @dataclass(frozen=True, slots=True)

@@ -132,8 +132,29 @@ def _eval_parser(commands: Any) -> None:
         action="store_true",
         help="start the results file over (by default a run resumes one with equal settings)",
     )
+    _eval_trust_flags(ev)
     _mllm_flags(ev)
     _agent_flags(ev)
+
+
+def _eval_trust_flags(ev: argparse.ArgumentParser) -> None:
+    ev.add_argument(
+        "--count-errors-as-failures",
+        action="store_true",
+        help="headline SR counts runs that ended on an infrastructure error as failures "
+        "(both figures are in the report)",
+    )
+    ev.add_argument("--no-traces", action="store_true", help="write no per-episode traces")
+    ev.add_argument(
+        "--no-preflight",
+        action="store_true",
+        help="skip the check of the MLLM server before the run",
+    )
+    ev.add_argument("--price-in", type=float, help="input price of the model, USD per 1M tokens")
+    ev.add_argument("--price-out", type=float, help="output price of the model, USD per 1M tokens")
+    ev.add_argument(
+        "--price-file", help="JSON {model: {input, output, cached_input}}, USD per 1M tokens"
+    )
 
 
 def _describe_parser(commands: Any) -> None:
@@ -303,7 +324,7 @@ class NavigatorFactory:
         return Navigator(model, body, body, tagger=tagger, config=self.config)
 
 
-def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+def _openai_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     openai: dict[str, Any] = {}
     if args.model:
         openai["model"] = args.model
@@ -311,6 +332,11 @@ def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
         openai["base_url"] = args.base_url
     if args.response_format:
         openai["response_format"] = args.response_format
+    return openai
+
+
+def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    openai = _openai_kwargs(args)
     choice = args.mllm
     if choice == "auto":
         if os.environ.get("FASTSMARTWAY_MODEL") or args.model:
@@ -325,7 +351,14 @@ def _choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
     if choice == "openai":
         from .client import OpenAIChat
 
-        OpenAIChat.from_env(**openai).close()  # fail early, with one line, on a bad configuration
+        chat = OpenAIChat.from_env(**openai)  # fail early, with one line, on a bad configuration
+        chat.close()
+        if chat.base_url == "https://api.openai.com/v1" and not os.environ.get("OPENAI_API_KEY"):
+            raise CommandError(
+                "no OPENAI_API_KEY is set: the run would send its requests to "
+                "https://api.openai.com/v1 without a key (set it, or OPENAI_BASE_URL / "
+                "--base-url for a local server)"
+            )
     return choice, openai
 
 
@@ -407,6 +440,63 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+EXIT_SOME_ERRORS = 1
+"""``eval``'s exit status when some episode runs ended on an infrastructure error."""
+EXIT_ALL_ERRORS = 3
+"""``eval``'s exit status when every episode run did (2 is a usage or configuration error)."""
+
+
+def _prices(args: argparse.Namespace, model: str | None) -> Any:
+    """The price table: the package's, with --price-file's entries and --price-in/--price-out
+    (USD per million tokens, for the run's model) on top."""
+    from .eval.costs import PRICES, Price
+
+    table = dict(PRICES)
+    if args.price_file:
+        try:
+            data = json.loads(Path(args.price_file).read_text(encoding="utf-8"))
+            for name, p in data.items():
+                table[name] = Price(p["input"], p.get("cached_input", p["input"]), p["output"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+            raise CommandError(
+                f"--price-file {args.price_file}: expected {{model: {{input, output[, "
+                f"cached_input]}}}} in USD per million tokens ({type(err).__name__}: {err})"
+            ) from err
+    if (args.price_in is None) != (args.price_out is None):
+        raise CommandError("--price-in and --price-out go together (USD per million tokens)")
+    if args.price_in is not None:
+        if not model:
+            raise CommandError("--price-in/--price-out price the run's model: name it (--model)")
+        table[model] = Price(args.price_in, args.price_in, args.price_out)
+    return table
+
+
+def _eval_checks(args: argparse.Namespace, choice: str, model: str | None, prices: Any) -> None:
+    """What can be known to fail before the first request: a missing extra, an unpriced model
+    under a cap, and (unless --no-preflight) the server itself."""
+    from .eval.costs import price_for
+
+    if args.dtw == "fastdtw":
+        try:
+            import fastdtw  # noqa: F401
+        except ImportError as err:
+            raise CommandError(
+                "--dtw fastdtw needs the fastdtw extra: pip install 'fastsmartway[fastdtw]'"
+            ) from err
+    if choice != "openai":
+        return
+    if args.max_cost_usd is not None and price_for(model, prices) is None:
+        raise CommandError(
+            f"--max-cost-usd: the model {model!r} has no price, so the cap could not hold; "
+            "give --price-in and --price-out (USD per million tokens) or --price-file"
+        )
+    if not args.no_preflight:
+        from .client import OpenAIChat
+
+        with OpenAIChat.from_env(**_openai_kwargs(args)) as chat:
+            chat.preflight()
+
+
 def _eval(args: argparse.Namespace) -> int:
     from .eval.runner import evaluate
     from .sim import ProceduralEnvironment, procedural_episodes
@@ -423,41 +513,48 @@ def _eval(args: argparse.Namespace) -> int:
         make_environment, make_navigator = (
             ProceduralEnvironment, NavigatorFactory(choice, config, openai),
         )  # fmt: skip
-    settings = {
-        "mllm": choice,
-        "model": openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
+    model = (
+        openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
         if choice == "openai"
-        else choice,
-        "config": config.to_dict(),
-        "seed": args.seed,
-        "dataset": args.dataset,
-    }
+        else choice
+    )
+    prices = _prices(args, model if choice == "openai" else None)
+    _eval_checks(args, choice, model, prices)
+    settings = {"mllm": choice, "model": model, "config": config.to_dict(), "seed": args.seed,
+                "dataset": args.dataset}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
-        episodes,
-        make_environment,
-        make_navigator,
-        runs=args.runs,
-        workers=args.workers,
-        results_path=out / "results.jsonl",
-        progress=not args.no_progress,
-        settings=settings,
-        fresh=args.fresh,
-        protocol=args.protocol,
-        dtw=args.dtw,
-        max_cost_usd=args.max_cost_usd,
-    )
+        episodes, make_environment, make_navigator, runs=args.runs, workers=args.workers,
+        results_path=out / "results.jsonl", progress=not args.no_progress, settings=settings,
+        fresh=args.fresh, protocol=args.protocol, dtw=args.dtw, max_cost_usd=args.max_cost_usd,
+        prices=prices, trace_dir=None if args.no_traces else out / "traces",
+        errors_as_failures=args.count_errors_as_failures,
+    )  # fmt: skip
     if hasattr(make_environment, "close"):
         make_environment.close()  # a habitat bridge's process ends here
     json_path, md_path = report.write(out)
     print(report.markdown())
     print(f"Wrote {json_path}, {md_path} and {out / 'results.jsonl'}")
-    reasons = [r.done_reason or r.error or "" for r in report.rows]
-    if reasons and all("AuthenticationError" in reason for reason in reasons):
-        raise CommandError(
-            "every episode ended on an authentication error: check the API key and its access"
-        )
-    return 0
+    return _eval_status(report)
+
+
+def _eval_status(report: Any) -> int:
+    """0, or (with one line on stderr naming the most common error) 1 when some runs errored
+    and 3 when all did."""
+    if report.resumed:
+        print(f"fastsmartway: resumed {report.resumed} finished run(s) from the results file; "
+              f"retried {report.retried} that had ended on an error", file=sys.stderr)  # fmt: skip
+    summary = report.error_summary()
+    if summary is None:
+        return 0
+    message, count = summary
+    print(
+        f"fastsmartway: {report.errors} of {len(report.rows)} episode runs ended on an "
+        f"infrastructure error (not scored; run again to retry them); most common ({count}): "
+        f"{message[:300]}",
+        file=sys.stderr,
+    )
+    return EXIT_ALL_ERRORS if report.finished == 0 else EXIT_SOME_ERRORS
 
 
 def _habitat_episodes(args: argparse.Namespace) -> Any:

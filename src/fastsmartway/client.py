@@ -29,6 +29,7 @@ from .errors import (
     MLLMError,
     MLLMTimeoutError,
     RateLimitError,
+    RequestRejectedError,
     RetriesExhaustedError,
     ServerError,
 )
@@ -93,9 +94,11 @@ class _SSEStream:
         model: str | None = None
         usage: Usage | None = None
         finish: str | None = None
+        usage_note: str | None = None
         try:
             for event in self._events():
                 model, usage = event.model or model, event.usage or usage
+                usage_note = event.usage_problem or usage_note
                 finish = event.finish or finish
                 last = event
                 if event.done:
@@ -121,7 +124,7 @@ class _SSEStream:
                 f"{len(''.join(self._parts))} characters"
             )
         self._completion = wire.stream_completion(
-            "".join(self._parts), model, usage, finish, self._settings, self._redact
+            "".join(self._parts), model, usage, finish, self._settings, self._redact, usage_note
         )
         self._on_finished(self._completion)
 
@@ -549,6 +552,56 @@ class OpenAIChat:
             if completion.usage is not None:
                 self._usage = self._usage + completion.usage
         return completion
+
+    # -- preflight ------------------------------------------------------------------------
+
+    @property
+    def models_url(self) -> str:
+        """The models list: ``{base_url}/models`` (Azure: ``{endpoint}/openai/models``)."""
+        if self.azure:
+            return f"{self.base_url}/openai/models"
+        return f"{self.base_url}/models"
+
+    def preflight(self) -> None:
+        """One cheap request before a run (the models list; nothing is generated or billed):
+        fails fast with one line naming the URL and what is wrong.
+
+        Raises:
+            AuthenticationError: the key is refused (401/403).
+            MLLMConnectionError: the host does not resolve, refuses, or resets the connection.
+            MLLMTimeoutError: no answer within the connect or read timeout.
+            RequestRejectedError: the server lists its models and ``model`` is not among them,
+                or rejects the request (another 4xx).
+            ServerError: a 5xx answer.
+        """
+        url = self.models_url
+        try:
+            response = self._http.get(
+                url, headers=self._headers(), params=self._params, timeout=self._timeout
+            )
+        except httpx.TimeoutException as err:
+            raise MLLMTimeoutError(f"preflight: {url}: no answer ({type(err).__name__})") from None
+        except httpx.TransportError as err:
+            cause = self._redactor.excerpt(str(err) or type(err).__name__, 200)
+            raise MLLMConnectionError(
+                f"preflight: {url}: cannot connect ({type(err).__name__}: {cause})"
+            ) from None
+        raw = response.text[: self.max_response_bytes]
+        if response.status_code in (404, 405, 501):
+            return  # a server without a models list: nothing more to check before the run
+        if response.status_code >= 400:
+            error = wire.status_error(
+                response.status_code, raw, response.reason_phrase, url, self.model, self._redactor
+            )
+            raise type(error)(f"preflight: {error}", response.status_code)
+        ids = wire.model_ids(raw)
+        if ids and self.model not in ids:
+            listed = ", ".join(sorted(ids)[:8]) + (" ..." if len(ids) > 8 else "")
+            raise RequestRejectedError(
+                f"preflight: {url}: the server does not list the model {self.model!r} "
+                f"(it lists {listed})",
+                response.status_code,
+            )
 
     # -- streaming -----------------------------------------------------------------------
 

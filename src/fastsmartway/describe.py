@@ -356,7 +356,6 @@ class ViewsScan:
         distance_m: float64 ``(N,)``, as :class:`ColumnScan`.
         offset_rad: float64 ``(N,)``, each column's angle off its own view's optical axis.
         starts: int64 ``(len(views) + 1,)``: view ``i``'s columns are ``starts[i]:starts[i+1]``.
-        column_spacing_deg: the widest angle between neighbouring columns of any one view.
     """
 
     views: tuple[View, ...]
@@ -365,7 +364,17 @@ class ViewsScan:
     distance_m: npt.NDArray[np.float64]
     offset_rad: npt.NDArray[np.float64]
     starts: npt.NDArray[np.int64]
-    column_spacing_deg: float
+
+    @property
+    def column_spacing_deg(self) -> float:
+        """The widest angle between neighbouring columns of any one view (the clamp's
+        resolution; computed when asked, the sentences do not need it)."""
+        widest = []
+        for i in range(len(self.views)):
+            offsets = self.offset_rad[self.starts[i] : self.starts[i + 1]]
+            one = float(np.max(np.abs(np.diff(offsets)))) if offsets.shape[0] > 1 else math.pi
+            widest.append(one)
+        return math.degrees(max(widest, default=math.pi))
 
 
 def scan_views(views: Sequence[View], config: DescriberConfig | None = None) -> ViewsScan:
@@ -381,18 +390,10 @@ def scan_views(views: Sequence[View], config: DescriberConfig | None = None) -> 
 
 def _scan(views: Any, argument: str, config: DescriberConfig) -> ViewsScan:
     depths, tables, params = _kernel_input(views, argument, config)
-    azimuth, distance = _kernels.scan_columns(depths, tables, params, *config._scan_args)
-    offsets = [t[0] for t in tables]
-    starts = np.zeros(len(offsets) + 1, np.int64)
-    np.cumsum([o.shape[0] for o in offsets], out=starts[1:])
-    spacing = max(
-        (float(np.max(np.abs(np.diff(o)))) if o.shape[0] > 1 else math.pi for o in offsets),
-        default=math.pi,
+    azimuth, distance, offset, starts = _kernels.scan_columns(
+        depths, tables, params, *config._scan_args
     )
-    return ViewsScan(
-        tuple(views), config, azimuth, distance, np.concatenate(offsets), starts,
-        math.degrees(spacing),
-    )  # fmt: skip
+    return ViewsScan(tuple(views), config, azimuth, distance, offset, starts)
 
 
 def column_distances(view: View, config: DescriberConfig | None = None) -> ColumnScan:

@@ -21,7 +21,8 @@
     ├── DatasetError                          an episode, ground-truth or results file is malformed
     ├── TraceError                            a trace file is malformed
     ├── SimulatorError                        an outside simulator (habitat, its bridge) failed
-    └── RecordingError                        a RecordingMLLM file is malformed
+    ├── RecordingError                        a RecordingMLLM file is malformed
+    └── CapReachedError                       an evaluation's spending cap stopped an episode
 
 Every exception the package raises on purpose derives from
 :class:`FastSmartWayError`, so a robot stack can catch the package's errors in
@@ -37,6 +38,7 @@ from collections.abc import Sequence
 __all__ = [
     "AuthenticationError",
     "BadResponseError",
+    "CapReachedError",
     "DatasetError",
     "DecisionParseError",
     "DecisionTimeoutError",
@@ -163,7 +165,9 @@ class RetriesExhaustedError(MLLMError):
     """
 
     def __init__(self, attempts: int, last_error: MLLMError) -> None:
-        super().__init__(f"gave up after {attempts} attempts; last error: {last_error}")
+        super().__init__(
+            f"gave up after {attempts} attempts; last error: {type(last_error).__name__}: {last_error}"
+        )
         self.attempts = attempts
         self.last_error = last_error
 
@@ -195,3 +199,8 @@ class SimulatorError(FastSmartWayError):
 
 class RecordingError(FastSmartWayError):
     """A :class:`~fastsmartway.RecordingMLLM` file is malformed (file and line in the message)."""
+
+
+class CapReachedError(FastSmartWayError):
+    """An evaluation's spending cap would be passed by the next model call: the episode stops at
+    that step boundary and becomes a "capped" error row, resumed by a run with a higher cap."""

@@ -63,8 +63,9 @@ class _EpisodeEndedError(Exception):
     """Internal: a sensor, prompt or robot failure that ends the episode; ``seconds`` holds the
     stage timings measured before it."""
 
-    def __init__(self, reason: str, **seconds: float) -> None:
+    def __init__(self, reason: str, error_type: str | None = None, **seconds: float) -> None:
         super().__init__(reason)
+        self.error_type = error_type
         self.seconds = seconds
 
 
@@ -90,6 +91,7 @@ class _Acted:
     notes: tuple[str, ...] = ()
     actuation_s: float = 0.0
     error: str | None = None
+    error_type: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -322,6 +324,7 @@ class Navigator:
         prompt: Prompt | None = None
         decided: _Decided | None = None
         interrupt: BaseException | None = None
+        ended_by: str | None = None  # the class of the exception that ended the episode
         try:
             seen = self._perceive(yaws, spec.panorama)
             seconds.update(seen.seconds)
@@ -333,16 +336,18 @@ class Navigator:
             self._state = decided.step.state
             self._remember(seen.obstacles, decided.acted.motion)
             if decided.acted.error is not None:
-                raise _EpisodeEndedError(decided.acted.error)
+                raise _EpisodeEndedError(decided.acted.error, decided.acted.error_type)
         except _EpisodeEndedError as end:
             seconds.update(end.seconds)
+            ended_by = end.error_type
             self._end(notes, str(end), stop=True)
         except (KeyboardInterrupt, SystemExit) as err:
-            interrupt = err
+            interrupt, ended_by = err, type(err).__name__
             self._end(notes, f"interrupted ({type(err).__name__})", stop=False)
         except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
+            ended_by = type(err).__name__
             self._end(notes, f"internal error: {error_text(err)}", stop=True)
-        record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start)
+        record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by)
         self._keep(record)
         if interrupt is not None:
             raise interrupt
@@ -361,7 +366,9 @@ class Navigator:
             views = list(self.sensor.observe(list(yaws)))
         except Exception as err:  # a sensor failure ends the episode, recorded
             reason = f"sensor error: {error_text(err)}"
-            raise _EpisodeEndedError(reason, perception=self.clock() - t) from err
+            raise _EpisodeEndedError(
+                reason, type(err).__name__, perception=self.clock() - t
+            ) from err
         perception = self.clock() - t
         if len(views) != len(yaws) or not all(
             isinstance(v, View) and _same_yaw(v.yaw_deg, y)
@@ -370,6 +377,7 @@ class Navigator:
             got = [getattr(v, "yaw_deg", type(v).__name__) for v in views]
             raise _EpisodeEndedError(
                 f"sensor error: asked for views at yaws {list(yaws)}, got {got}",
+                "InvalidInputError",
                 perception=perception,
             )
         t = self.clock()
@@ -382,6 +390,7 @@ class Navigator:
         except InvalidInputError as err:
             raise _EpisodeEndedError(
                 f"sensor error: unusable views: {err}",
+                type(err).__name__,
                 perception=perception,
                 describe=self.clock() - t,
             ) from err
@@ -396,7 +405,9 @@ class Navigator:
         missing = [i for i, image in enumerate(images) if image is None]
         if missing:
             raise _EpisodeEndedError(
-                f"sensor error: views {missing} have no RGB image for the prompt", **seconds
+                f"sensor error: views {missing} have no RGB image for the prompt",
+                "InvalidInputError",
+                **seconds,
             )
         t = self.clock()
         try:
@@ -424,7 +435,7 @@ class Navigator:
             return self.library.render(context), self.clock() - t
         except FastSmartWayError as err:
             reason = f"prompt error: {error_text(err)}"
-            raise _EpisodeEndedError(reason, prompt=self.clock() - t) from err
+            raise _EpisodeEndedError(reason, type(err).__name__, prompt=self.clock() - t) from err
 
     # -- ask, transition, act ------------------------------------------------------
 
@@ -442,7 +453,7 @@ class Navigator:
                 return decided
             if streamed.error is not None:  # failed before the action was known: no motion
                 failed = Answer(
-                    Failure("mllm", error_text(streamed.error)),
+                    Failure("mllm", error_text(streamed.error), type(streamed.error).__name__),
                     (streamed.text,) if streamed.text else (),
                     inference_s=streamed.inference_s,
                     stream=streamed.timings,
@@ -468,7 +479,7 @@ class Navigator:
         assert answer.outcome is not None
         step = agent.transition(state, description, answer.outcome, self.config, scan)
         acted = self._act(step.command)
-        return _Decided(answer, step, acted, step.notes + acted.notes)
+        return _Decided(answer, step, acted, answer.notes + step.notes + acted.notes)
 
     def _stream(
         self,
@@ -512,6 +523,8 @@ class Navigator:
         from .errors import DecisionParseError
 
         notes = [*step.notes, *acted.notes]
+        if streamed.completion is not None:
+            notes = [*streamed.completion.notes, *notes]
         problems: tuple[tuple[str, ...], ...] = ()
         outcome: Decision | None = None
         history: UpdatedHistory | None
@@ -536,6 +549,7 @@ class Navigator:
             None if completion is None else completion.usage,
             None if completion is None else completion.model or None,
             streamed.inference_s, 0.0, streamed.timings,
+            () if completion is None else completion.notes,
         )  # fmt: skip
         settled = dataclasses.replace(step.state, history=history)
         return _Decided(answer, dataclasses.replace(step, state=settled), acted, tuple(notes))
@@ -554,12 +568,17 @@ class Navigator:
         try:
             result = self.robot.execute(command)
         except Exception as err:  # a robot failure ends the episode, recorded
-            return _Acted(actuation_s=self.clock() - t, error=f"robot error: {error_text(err)}")
+            return _Acted(
+                actuation_s=self.clock() - t,
+                error=f"robot error: {error_text(err)}",
+                error_type=type(err).__name__,
+            )
         actuation = self.clock() - t
         if not isinstance(result, MotionResult):
             return _Acted(
                 actuation_s=actuation,
                 error=f"robot error: execute() returned {type(result).__name__}, not a MotionResult",
+                error_type="TypeError",
             )
         notes = []
         if result.collided:
@@ -595,9 +614,11 @@ class Navigator:
         notes: list[str],
         seconds: dict[str, float],
         start: float,
+        ended_by: str | None,
     ) -> StepRecord:
         answer = None if decided is None else decided.answer
         outcome = None if answer is None else answer.outcome
+        failed_by = outcome.error_type if isinstance(outcome, Failure) else None
         if decided is not None:
             seconds.update(
                 inference=decided.answer.inference_s,
@@ -626,6 +647,7 @@ class Navigator:
             timings=StageTimings(total=self.clock() - start, **seconds),
             stream=None if answer is None else answer.stream,
             done_reason=self._state.done_reason if self._state.done else None,
+            error_type=ended_by or failed_by,
         )
 
     def _keep(self, record: StepRecord) -> None:

@@ -71,12 +71,14 @@ class Usage:
 @dataclass(frozen=True, slots=True)
 class Completion:
     """What an MLLM answered: the text, the model that answered, token usage and the
-    finish reason when known."""
+    finish reason when known; ``notes`` on what the answer lacks (a usage the server did not
+    report, or reported in a form that cannot be trusted), which the step's record keeps."""
 
     text: str
     model: str = ""
     usage: Usage | None = None
     finish_reason: str | None = None
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("text", "model"):

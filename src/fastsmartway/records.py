@@ -154,6 +154,8 @@ class StepRecord(_Record):
         stream: time to first token, to action and to the end of a streamed
             reply (None when the reply was not streamed).
         done_reason: set on the step that ended the episode.
+        error_type: the class of the exception behind the step's failure or the episode's
+            end (``"AuthenticationError"``, ``"SimulatorError"``, ...), None otherwise.
     """
 
     index: int
@@ -177,6 +179,7 @@ class StepRecord(_Record):
     timings: StageTimings = Field(default_factory=StageTimings)
     stream: StreamTimings | None = None
     done_reason: str | None = None
+    error_type: str | None = None
 
     @field_validator("decision", mode="plain")
     @classmethod

@@ -8,6 +8,7 @@ apart from the format, as httpx keeps its models apart from its transports.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import email.utils
 import json
 import math
@@ -41,12 +42,14 @@ __all__ = [
     "completion_of",
     "finish_problem",
     "messages",
+    "model_ids",
     "request_body",
     "retry_after",
     "status_error",
     "stream_completion",
     "stream_event",
     "usage_of",
+    "usage_problem",
 ]
 
 ResponseFormat = Literal["json_schema", "json_object", "none"]
@@ -175,20 +178,43 @@ def request_body(
     return body
 
 
-def usage_of(reported: Any) -> Usage | None:
-    """A server's usage block as :class:`~fastsmartway.Usage`; None when absent or malformed
-    (the reply still counts, its usage does not)."""
+_USAGE_KEYS = ("prompt_tokens", "completion_tokens", "total_tokens")
+
+
+def usage_problem(reported: Any) -> str | None:
+    """Why a server's usage block cannot be trusted (negative, non-integer, non-finite or
+    overflowing counts, more cached than prompt tokens), or None when it can or is absent."""
+    if reported is None:
+        return None
     if not isinstance(reported, dict):
+        return f"usage is not an object: {str(reported)[:60]!r}"
+    details = reported.get("prompt_tokens_details")
+    counts = {k: reported.get(k) for k in _USAGE_KEYS}
+    counts["cached_tokens"] = details.get("cached_tokens") if isinstance(details, dict) else None
+    for key, value in counts.items():
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**53:
+            return f"usage {key} is not a token count: {str(value)[:40]!r}"
+    if (counts["cached_tokens"] or 0) > (counts["prompt_tokens"] or 0):
+        return (
+            f"usage reports {counts['cached_tokens']} cached of {counts['prompt_tokens'] or 0} "
+            "prompt tokens"
+        )
+    return None
+
+
+def usage_of(reported: Any) -> Usage | None:
+    """A server's usage block as :class:`~fastsmartway.Usage`; None when absent or untrustworthy
+    (:func:`usage_problem`): the reply still counts, its usage is unknown."""
+    if not isinstance(reported, dict) or usage_problem(reported) is not None:
         return None
-    try:
-        prompt_tokens = int(reported.get("prompt_tokens") or 0)
-        completion_tokens = int(reported.get("completion_tokens") or 0)
-        total = int(reported.get("total_tokens") or prompt_tokens + completion_tokens)
-        details = reported.get("prompt_tokens_details")
-        cached = int(details.get("cached_tokens") or 0) if isinstance(details, dict) else 0
-        return Usage(prompt_tokens, completion_tokens, total, cached)
-    except (TypeError, ValueError, OverflowError, InvalidInputError):
-        return None
+    prompt_tokens = reported.get("prompt_tokens") or 0
+    completion_tokens = reported.get("completion_tokens") or 0
+    total = reported.get("total_tokens") or prompt_tokens + completion_tokens
+    details = reported.get("prompt_tokens_details")
+    cached = (details.get("cached_tokens") or 0) if isinstance(details, dict) else 0
+    return Usage(prompt_tokens, completion_tokens, total, cached)
 
 
 def finish_problem(finish: Any, text: Any, max_tokens: int, redact: Redactor) -> str | None:
@@ -237,9 +263,19 @@ def completion_of(raw: str, settings: RequestSettings, redact: Redactor) -> Comp
         raise BadResponseError(problem)
     assert isinstance(content, str)  # finish_problem refuses anything else
     # a server that echoes the key never leaks it
-    return _completion(
+    completion = _completion(
         redact(content), data.get("model"), usage_of(data.get("usage")), finish, settings
     )
+    return _with_usage_note(completion, data.get("usage"))
+
+
+def _with_usage_note(completion: Completion, reported: Any) -> Completion:
+    """The completion, noting a usage the server did not send or that cannot be trusted."""
+    problem = usage_problem(reported)
+    if problem is None and reported is not None:
+        return completion
+    note = "the server reported no usage" if problem is None else problem
+    return dataclasses.replace(completion, notes=(*completion.notes, f"{note}: tokens unknown"))
 
 
 def _completion(
@@ -270,6 +306,16 @@ def status_error(
     if status in RETRY_STATUS or status >= 500:
         return ServerError(f"{where}: {text}", status)
     return RequestRejectedError(f"{where}: {text}", status)
+
+
+def model_ids(raw: str) -> set[str]:
+    """The model ids of a models-list body (``{"data": [{"id": ...}, ...]}``); empty when the
+    body lists none or is not one."""
+    data = _checks.loads_or_none(raw)
+    items = data.get("data") if isinstance(data, dict) else None
+    if not isinstance(items, list):
+        return set()
+    return {i["id"] for i in items if isinstance(i, dict) and isinstance(i.get("id"), str)}
 
 
 def retry_after(value: str | None, now: float) -> float | None:
@@ -325,6 +371,7 @@ class StreamEvent:
     usage: Usage | None = None
     finish: str | None = None
     done: bool = False
+    usage_problem: str | None = None
 
 
 def stream_event(data: str, url: str, redact: Redactor) -> StreamEvent:
@@ -357,6 +404,7 @@ def stream_event(data: str, url: str, redact: Redactor) -> StreamEvent:
         model if isinstance(model, str) and model else None,
         usage_of(chunk.get("usage")),
         finish if isinstance(finish, str) and finish else None,
+        usage_problem=usage_problem(chunk.get("usage")),
     )
 
 
@@ -367,8 +415,10 @@ def stream_completion(
     finish: str | None,
     settings: RequestSettings,
     redact: Redactor,
+    usage_note: str | None = None,
 ) -> Completion:
-    """The whole streamed reply, judged by the same finish rules as a whole one.
+    """The whole streamed reply, judged by the same finish rules as a whole one (``usage_note``:
+    why the stream's usage is unknown, when it is).
 
     Raises:
         BadResponseError: a finish rule broken.
@@ -376,4 +426,8 @@ def stream_completion(
     problem = finish_problem(finish, text, settings.max_tokens, redact)
     if problem is not None:
         raise BadResponseError(problem)
-    return _completion(redact(text), model, usage, finish, settings)
+    completion = _completion(redact(text), model, usage, finish, settings)
+    if usage is None:
+        note = usage_note or "the server reported no usage"
+        completion = dataclasses.replace(completion, notes=(f"{note}: tokens unknown",))
+    return completion

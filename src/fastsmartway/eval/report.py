@@ -3,6 +3,9 @@ them, with latency, tokens and cost; written as JSON and Markdown."""
 
 from __future__ import annotations
 
+import collections
+import json
+import math
 import os
 import statistics
 from collections.abc import Sequence
@@ -24,13 +27,23 @@ _LABELS = {
 }  # fmt: skip
 
 
-def _aggregate(ok: Sequence[EpisodeRow], runs: list[int]) -> dict[str, dict[str, float]]:
+def _value(row: EpisodeRow, name: str) -> float | None:
+    """A row's metric for the aggregate: an error row counts as a failure (0) in the fractions
+    and not at all in the distances; an infinite NE (no path to the goal) is left out of the
+    NE mean (``Report.unreachable`` counts it; its SR, SPL, SDTW are 0 as they should be)."""
+    value = getattr(row, name)
+    if value is None:
+        return 0.0 if name in PERCENT else None
+    return value if math.isfinite(value) else None
+
+
+def _aggregate(rows: Sequence[EpisodeRow], runs: list[int]) -> dict[str, dict[str, float]]:
     """Per metric: the mean over runs of each run's mean, and the sample std across runs."""
     aggregate: dict[str, dict[str, float]] = {}
     for name in PERCENT + METRES:
         per_run = []
         for run in runs:
-            values = [getattr(r, name) for r in ok if r.run == run]
+            values = [v for r in rows if r.run == run and (v := _value(r, name)) is not None]
             if values:
                 per_run.append(statistics.fmean(values))
         if per_run:
@@ -102,6 +115,26 @@ class Report(BaseModel):
     cost_usd: dict[str, float | None] = Field(default_factory=dict)
     settings: dict[str, Any] = Field(default_factory=dict)
     stopped: str | None = None
+    aggregate_errors_as_failures: dict[str, dict[str, float]] = Field(default_factory=dict)
+    errors_as_failures: bool = False
+    unreachable: int = 0
+    resumed: int = 0
+    retried: int = 0
+    usage_unknown_steps: int = 0
+
+    @property
+    def headline(self) -> dict[str, dict[str, float]]:
+        """The aggregate the report leads with: error rows left out (the default), or counted
+        as failures (``errors_as_failures``)."""
+        return self.aggregate_errors_as_failures if self.errors_as_failures else self.aggregate
+
+    def error_summary(self) -> tuple[str, int] | None:
+        """The most common error (its class and message, one line) and how many rows had it."""
+        errors = [r.error.splitlines()[0] for r in self.rows if r.error]
+        if not errors:
+            return None
+        message, count = collections.Counter(errors).most_common(1)[0]
+        return message, count
 
     @classmethod
     def from_rows(
@@ -111,8 +144,12 @@ class Report(BaseModel):
         *,
         settings: dict[str, Any] | None = None,
         stopped: str | None = None,
+        errors_as_failures: bool = False,
+        resumed: int = 0,
+        retried: int = 0,
     ) -> Report:
-        """Aggregate ``rows`` (error rows are counted, never averaged) scored by ``scoring``."""
+        """Aggregate ``rows`` scored by ``scoring``: error rows are left out of ``aggregate``
+        and counted as failures in ``aggregate_errors_as_failures``."""
         ok = [r for r in rows if r.error is None]
         runs = sorted({r.run for r in rows}) or [0]
         rule = scoring.rule
@@ -132,8 +169,14 @@ class Report(BaseModel):
             require_stop=rule.require_stop,
             comparison="<=" if rule.inclusive else "<",
             aggregate=_aggregate(ok, runs),
+            aggregate_errors_as_failures=_aggregate(rows, runs),
+            errors_as_failures=errors_as_failures,
+            unreachable=sum(1 for r in ok if not math.isfinite(r.navigation_error or 0.0)),
+            resumed=resumed,
+            retried=retried,
+            usage_unknown_steps=sum(r.usage_unknown_steps for r in rows),
             latency_s=_latency(ok),
-            tokens=_tokens(ok),
+            tokens=_tokens(rows),
         )
 
     def _header(self) -> list[str]:
@@ -141,30 +184,79 @@ class Report(BaseModel):
             " and stop called" if self.require_stop else " (stop not required)"
         )
         profile = (self.settings.get("config") or {}).get("motion_profile")
-        lines = [
-            f"Episodes: {self.episodes} x {self.runs} run(s); finished {self.finished}, errors {self.errors}. "
+        lines = []
+        summary = self.error_summary()
+        if summary is not None:
+            lines += [
+                f"**{self.errors} of {len(self.rows)} episode runs ended on an infrastructure "
+                f"error** and are not scored (a resumed run retries them). Most common "
+                f"({summary[1]}): {summary[0][:300]}",
+                "",
+            ]
+        lines.append(
+            f"Episodes: {self.episodes} x {self.runs} run(s); finished {self.finished}, errors {self.errors}"
+            f" (resumed from the results file: {self.resumed}; retried after an error: {self.retried}). "
             f"Distance to goal: {self.distance}; success ({self.protocol or 'custom'}): {rule}; "
-            f"DTW: {self.dtw}" + (f"; motion profile: {profile}" if profile else "") + ".",
-        ]
+            f"DTW: {self.dtw}" + (f"; motion profile: {profile}" if profile else "") + "."
+        )
         if self.stopped:
             lines.append(f"Stopped early: {self.stopped}.")
         return lines
 
-    def markdown(self) -> str:
-        """The aggregate as a Markdown table (SR, SPL, nDTW, SDTW, OSR x100; NE, TL in metres)."""
+    def _metrics_table(self) -> list[str]:
+        both = self.errors > 0
+        head = "mean ± std" if self.runs > 1 else "value"
         lines = [
-            *self._header(),
-            "",
-            "| metric | " + ("mean ± std" if self.runs > 1 else "value") + " |",
-            "|---|---|",
+            "| metric | "
+            + (
+                f"{head} (errors left out) | {head} (errors as failures) |" if both else f"{head} |"
+            ),
+            "|---|---|" + ("---|" if both else ""),
         ]
         for name, label in _LABELS.items():
-            if name not in self.aggregate:
+            if name not in self.aggregate and name not in self.aggregate_errors_as_failures:
                 continue
-            scale = 100.0 if name in PERCENT else 1.0
-            mean, std = self.aggregate[name]["mean"] * scale, self.aggregate[name]["std"] * scale
-            value = f"{mean:.2f} ± {std:.2f}" if self.runs > 1 else f"{mean:.2f}"
-            lines.append(f"| {label} | {value} |")
+            cells = [self._cell(self.aggregate, name)]
+            if both:
+                cells.append(self._cell(self.aggregate_errors_as_failures, name))
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        if self.unreachable:
+            lines.append(
+                f"\nNE is the mean over episodes with a finite NE: {self.unreachable} ended where "
+                "the goal is unreachable (NE = inf), counted as failures in SR, SPL and SDTW."
+            )
+        return lines
+
+    def _cell(self, table: dict[str, dict[str, float]], name: str) -> str:
+        if name not in table:
+            return "-"
+        scale = 100.0 if name in PERCENT else 1.0
+        mean, std = table[name]["mean"] * scale, table[name]["std"] * scale
+        return f"{mean:.2f} ± {std:.2f}" if self.runs > 1 else f"{mean:.2f}"
+
+    def _episodes_table(self) -> list[str]:
+        lines = [
+            "| episode | run | success | NE (m) | SPL | nDTW | steps | tokens | cost ($) | error |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+
+        def number(value: float | None, scale: float = 1.0) -> str:
+            return "-" if value is None else f"{value * scale:.2f}"
+
+        for r in self.rows:
+            cost = "-" if r.cost_usd is None else f"{r.cost_usd:.4f}"
+            error = "" if r.error is None else r.error.splitlines()[0][:120].replace("|", "/")
+            lines.append(
+                f"| {r.episode_id} | {r.run} | {number(r.success, 100)} | "
+                f"{number(r.navigation_error)} | {number(r.spl, 100)} | {number(r.ndtw, 100)} | "
+                f"{r.steps} | {r.total_tokens} | {cost} | {error} |"
+            )
+        return lines
+
+    def markdown(self) -> str:
+        """The report as Markdown: errors first, the metrics (SR, SPL, nDTW, SDTW, OSR x100;
+        NE, TL in metres), latency, tokens and cost, the settings and one row per episode."""
+        lines = [*self._header(), "", *self._metrics_table()]
         lat = self.latency_s
         lines += [
             "",
@@ -181,9 +273,17 @@ class Report(BaseModel):
         if self.cost_usd.get("total") is not None:
             c = self.cost_usd
             lines.append(
-                f"Cost: ${c['total']:.4f} in all, ${c['per_episode']:.4f} per episode, "
-                f"${c['per_step']:.5f} per step (list prices of docs/evaluation.md)."
+                f"Cost: ${c['total']:.4f} in all (error rows included), ${c['per_episode']:.4f} "
+                f"per episode, ${c['per_step']:.5f} per step (list prices of docs/evaluation.md)."
             )
+        if self.usage_unknown_steps:
+            lines.append(
+                f"Usage unknown for {self.usage_unknown_steps} model call(s) (the server reported "
+                "none, or the call was abandoned at its deadline): their cost is not in the totals."
+            )
+        settings = {k: v for k, v in self.settings.items() if k != "episodes"}
+        lines += ["", "## Settings", "", "```json", json.dumps(settings, indent=2, default=str),
+                  "```", "", "## Episodes", "", *self._episodes_table()]  # fmt: skip
         return "\n".join(lines) + "\n"
 
     def write(self, folder: str | os.PathLike[str], stem: str = "report") -> tuple[Path, Path]:

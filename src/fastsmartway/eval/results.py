@@ -6,13 +6,16 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..errors import DatasetError
 
-__all__ = ["MAX_RESULTS_BYTES", "EpisodeRow", "ResultsFile", "differences"]
+__all__ = ["FORMAT", "MAX_RESULTS_BYTES", "EpisodeRow", "ResultsFile", "differences"]
+
+FORMAT = "fastsmartway-results/2"
+"""The results-file format written: a settings line with this format, then one row a line."""
 
 DistanceKind = Literal["geodesic", "euclidean"]
 
@@ -20,38 +23,67 @@ MAX_RESULTS_BYTES = 1024 * 1024 * 1024
 """The largest results file read back to resume (a guard against a wrong path)."""
 
 
-class EpisodeRow(BaseModel):
-    """One run of one episode: its metrics, or the error that stopped it."""
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+Metres = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+MaybeUnreachable = Annotated[float, Field(ge=0.0)]  # finite, or inf: no path to the goal
+Count = Annotated[int, Field(ge=0)]
+Seconds = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 
-    model_config = ConfigDict(frozen=True)
+
+class EpisodeRow(BaseModel):
+    """One run of one episode: its metrics, or the error that stopped it.
+
+    Validated whenever it is made or read back: fractions in [0, 1], distances, seconds,
+    tokens and dollars >= 0 and finite, except ``navigation_error`` and
+    ``start_goal_distance``, which are infinite when the goal cannot be reached from where the
+    agent ended (written as ``"Infinity"``). An error row (``error`` set) holds no metrics;
+    ``error_type`` names the failure's class (``docs/evaluation.md``, the outcome table).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", ser_json_inf_nan="strings")
 
     episode_id: str
-    run: int = 0
+    run: Count = 0
     scene: str = ""
     error: str | None = None
-    success: float | None = None
-    spl: float | None = None
-    ndtw: float | None = None
-    sdtw: float | None = None
-    oracle_success: float | None = None
-    navigation_error: float | None = None
-    path_length: float | None = None
-    start_goal_distance: float | None = None
+    error_type: str | None = None
+    success: Fraction | None = None
+    spl: Fraction | None = None
+    ndtw: Fraction | None = None
+    sdtw: Fraction | None = None
+    oracle_success: Fraction | None = None
+    navigation_error: MaybeUnreachable | None = None
+    path_length: Metres | None = None
+    start_goal_distance: MaybeUnreachable | None = None
     stop_called: bool = False
     done_reason: str | None = None
-    steps: int = 0
-    decisions: int = 0
-    perception_s: float = 0.0
-    inference_s: float = 0.0
-    step_total_s: float = 0.0
-    prompt_tokens: int = 0
-    completion_tokens: int = 0
-    total_tokens: int = 0
-    cached_tokens: int = 0
+    steps: Count = 0
+    decisions: Count = 0
+    perception_s: Seconds = 0.0
+    inference_s: Seconds = 0.0
+    step_total_s: Seconds = 0.0
+    prompt_tokens: Count = 0
+    completion_tokens: Count = 0
+    total_tokens: Count = 0
+    cached_tokens: Count = 0
+    usage_unknown_steps: Count = 0
     model: str | None = None
-    cost_usd: float | None = None
+    cost_usd: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] | None = None
     distance: DistanceKind = "geodesic"
+    trace: str | None = None
     positions: list[list[float]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _complete(self) -> EpisodeRow:
+        scored = [self.success, self.spl, self.ndtw, self.sdtw, self.oracle_success,
+                  self.navigation_error, self.path_length]  # fmt: skip
+        if self.error is None and any(v is None for v in scored):
+            raise ValueError("a row without an error must hold every metric")
+        if self.error is not None and any(v is not None for v in scored):
+            raise ValueError("an error row holds no metrics")
+        if self.cached_tokens > self.prompt_tokens:
+            raise ValueError("cached_tokens exceeds prompt_tokens")
+        return self
 
     @property
     def key(self) -> tuple[str, int]:
@@ -66,6 +98,10 @@ def differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     ]
 
 
+def _header(settings: dict[str, Any]) -> str:
+    return json.dumps({"format": FORMAT, "settings": settings}) + "\n"
+
+
 class ResultsFile:
     """A results file: its settings line and rows, appended to as episodes finish.
 
@@ -76,6 +112,7 @@ class ResultsFile:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self._handle: Any = None
+        self._lock_file: Any = None
 
     def read(self) -> tuple[dict[str, Any] | None, list[EpisodeRow]]:
         """The settings header and the rows.
@@ -109,30 +146,61 @@ class ResultsFile:
         return settings, rows
 
     def _parse(self, text: str) -> tuple[dict[str, Any] | None, list[EpisodeRow], bool]:
-        lines = text.splitlines()
+        """Settings, rows, and whether the last line was cut off (no newline, not a row).
+
+        Every complete line must be a valid row: a bad one is an error naming its line, never
+        dropped. Only a last line the writer never finished (no newline) is dropped.
+        """
+        lines = text.split("\n")
+        cut = lines.pop()  # "" when the text ends with a newline
         settings: dict[str, Any] | None = None
         rows: list[EpisodeRow] = []
         for number, line in enumerate(lines, start=1):
             if not line.strip():
                 continue
-            try:
-                if number == 1 and line.startswith('{"settings"'):
-                    header = json.loads(line)
-                    if not isinstance(header, dict) or not isinstance(header.get("settings"), dict):
-                        raise ValueError("not a settings header")
-                    settings = header["settings"]
+            if number == 1 and line.startswith("{"):
+                settings = self._settings(line)
+                if settings is not None:
                     continue
-                rows.append(EpisodeRow.model_validate_json(line))
-            except (ValueError, RecursionError) as err:
-                if number != len(lines):
-                    raise DatasetError(
-                        f"{self.path}:{number}: damaged result row before the end of the file"
-                    ) from err
-                return settings, rows, True
+            rows.append(self._row(line, number))
+        if cut.strip():
+            try:
+                rows.append(EpisodeRow.model_validate_json(cut))
+            except (ValueError, RecursionError):
+                return settings, rows, True  # the line being written when the run stopped
         return settings, rows, False
 
+    def _settings(self, line: str) -> dict[str, Any] | None:
+        try:
+            header = json.loads(line)
+        except (ValueError, RecursionError) as err:
+            raise DatasetError(f"{self.path}:1: not a JSON line: {err}") from err
+        if not isinstance(header, dict) or "settings" not in header:
+            return None
+        if header.get("format") != FORMAT or not isinstance(header.get("settings"), dict):
+            raise DatasetError(
+                f"{self.path}:1: results of another format ({header.get('format')!r}, this "
+                f"version reads {FORMAT!r}); pass fresh=True (--fresh) or another results file"
+            )
+        settings: dict[str, Any] = header["settings"]
+        return settings
+
+    def _row(self, line: str, number: int) -> EpisodeRow:
+        try:
+            return EpisodeRow.model_validate_json(line)
+        except ValidationError as err:
+            problems = "; ".join(
+                f"{'.'.join(str(p) for p in e['loc']) or 'row'}: {e['msg']}"
+                for e in err.errors(include_url=False)
+            )
+            raise DatasetError(
+                f"{self.path}:{number}: not a valid result row: {problems}"
+            ) from None
+        except (ValueError, RecursionError) as err:
+            raise DatasetError(f"{self.path}:{number}: not a valid result row: {err}") from None
+
     def _rewrite(self, settings: dict[str, Any] | None, rows: list[EpisodeRow]) -> None:
-        head = [] if settings is None else [json.dumps({"settings": settings}) + "\n"]
+        head = [] if settings is None else [_header(settings)]
         tmp = self.path.with_suffix(self.path.suffix + ".tmp")
         tmp.write_text(
             "".join(head + [row.model_dump_json() + "\n" for row in rows]), encoding="utf-8"
@@ -146,6 +214,14 @@ class ResultsFile:
         Raises:
             DatasetError: other settings, no settings line, or damage (see :meth:`read`).
         """
+        self._lock()
+        try:
+            return self._start(settings, fresh)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, settings: dict[str, Any], fresh: bool) -> list[EpisodeRow]:
         if fresh and self.path.exists():
             self.path.unlink()
         previous, rows = self.read()
@@ -168,7 +244,7 @@ class ResultsFile:
                 )
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.path.write_text(json.dumps({"settings": settings}) + "\n", encoding="utf-8")
+            self.path.write_text(_header(settings), encoding="utf-8")
         self._handle = self.path.open("a", encoding="utf-8")
         return rows
 
@@ -178,7 +254,33 @@ class ResultsFile:
             self._handle.write(row.model_dump_json() + "\n")
             self._handle.flush()
 
+    def _lock(self) -> None:
+        """Hold an exclusive lock (a ``.lock`` file beside the results) until :meth:`close`:
+        a second evaluation on the same file is refused, never interleaved."""
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        lock = self.path.with_name(self.path.name + ".lock").open("a+", encoding="utf-8")
+        try:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "another process"
+            lock.close()
+            raise DatasetError(
+                f"{self.path}: another evaluation ({holder}) is writing this results file; "
+                "wait for it, or give this run another results file"
+            ) from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"pid {os.getpid()}")
+        lock.flush()
+        self._lock_file = lock
+
     def close(self) -> None:
         if self._handle is not None:
             self._handle.close()
             self._handle = None
+        if self._lock_file is not None:
+            self._lock_file.close()  # closing the file releases the lock
+            self._lock_file = None

@@ -18,19 +18,21 @@ import os
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from .. import _checks
 from ..episode import Episode
-from ..errors import InvalidInputError
+from ..errors import CapReachedError, InvalidInputError
 from ..navigator import Navigator
 from ..protocols import Robot, Sensor, Usage
-from ..records import EpisodeResult
+from ..records import EpisodeResult, StepRecord, sum_usage
 from . import metrics
 from .costs import Price, cost_usd
+from .outcomes import infrastructure_failure
 from .report import Report
 from .results import EpisodeRow, ResultsFile
-from .schedule import Cap, check_picklable, run_jobs
+from .schedule import Budget, check_picklable, run_jobs
 from .scoring import Scoring, score_path
 
 __all__ = ["Environment", "EpisodeRow", "Report", "Scoring", "evaluate", "run_episode"]
@@ -98,44 +100,85 @@ def _compact(positions: Sequence[Sequence[float]]) -> list[list[float]]:
     return [[round(float(c), 3) for c in p] for p in positions]
 
 
-def _walk(
-    episode: Episode,
-    env: Environment,
-    navigator: Navigator,
-    positions: list[Vec3],
-) -> EpisodeResult:
-    """Step the navigator to the episode's end, recording the position after each step."""
-    navigator.reset(episode.instruction)
-    positions.append(tuple(env.position()))  # type: ignore[arg-type]
-    while not navigator.done:
-        navigator.step()
-        positions.append(tuple(env.position()))  # type: ignore[arg-type]
-    result = navigator.result()
-    navigator.close()
-    dense = getattr(env, "path", None)
-    if callable(dense):
-        positions[:] = [tuple(p) for p in dense()]
-    return result
+def _trace_path(trace_dir: str | None, episode: Episode, run: int) -> Path | None:
+    """A fresh trace file for this attempt at the run (an earlier attempt's trace is kept)."""
+    if trace_dir is None:
+        return None
+    folder = Path(trace_dir)
+    stem = f"{episode.episode_id}-run{run}"
+    path, attempt = folder / f"{stem}.jsonl", 1
+    while path.exists():
+        attempt += 1
+        path = folder / f"{stem}-attempt{attempt}.jsonl"
+    return path
 
 
-def _usage_fields(result: EpisodeResult, prices: Mapping[str, Price] | None) -> dict[str, Any]:
-    steps = max(1, len(result.records))
-    usage = result.usage or Usage()
-    model = next((r.model for r in result.records if r.model), None)
+class _Walk:
+    """One episode's walk: the positions after each step and the navigator's records, kept
+    as they come so that a run that fails half-way still reports what it spent."""
+
+    def __init__(
+        self,
+        env: Environment,
+        navigator: Navigator,
+        key: str,
+        budget: Budget | None,
+        prices: Mapping[str, Price] | None,
+    ) -> None:
+        self.env, self.navigator, self.key = env, navigator, key
+        self.budget, self.prices = budget, prices
+        self.positions: list[Vec3] = []
+
+    def run(self, episode: Episode, trace: Path | None) -> EpisodeResult:
+        """Step the navigator to the episode's end, asking the budget before each model call.
+
+        Raises:
+            CapReachedError: the next call would pass the spending cap (at a step boundary).
+        """
+        navigator, env, budget = self.navigator, self.env, self.budget
+        navigator.reset(episode.instruction, trace_path=trace)
+        self.positions.append(tuple(env.position()))  # type: ignore[arg-type]
+        try:
+            while not navigator.done:
+                if budget is not None and not budget.may_call(self.key):
+                    raise CapReachedError(
+                        f"the spending cap of ${budget.max_usd:g} would be passed by the next "
+                        f"model call (step {len(navigator.records)}); resume with a higher cap"
+                    )
+                record = navigator.step()
+                if budget is not None:
+                    budget.spend(self.key, cost_usd(record.usage, record.model, self.prices) or 0.0)
+                self.positions.append(tuple(env.position()))  # type: ignore[arg-type]
+        finally:
+            navigator.close()
+        dense = getattr(env, "path", None)
+        if callable(dense):
+            self.positions = [tuple(p) for p in dense()]
+        return navigator.result()
+
+
+def _usage_fields(
+    records: Sequence[StepRecord], prices: Mapping[str, Price] | None
+) -> dict[str, Any]:
+    """Tokens, dollars and per-step seconds of the steps taken (a failed run's too)."""
+    steps = max(1, len(records))
+    total = sum_usage([r.usage for r in records])
+    usage = total or Usage()
+    model = next((r.model for r in records if r.model), None)
+    called = [r for r in records if r.replies or (r.failure or "").startswith("mllm")]
     return {
-        "stop_called": result.stop_called,
-        "done_reason": result.done_reason,
-        "steps": len(result.records),
-        "decisions": result.decisions,
-        "perception_s": sum(r.timings.perception for r in result.records) / steps,
-        "inference_s": sum(r.timings.inference for r in result.records) / steps,
-        "step_total_s": sum(r.timings.total for r in result.records) / steps,
+        "steps": len(records),
+        "decisions": sum(1 for r in records if r.decision is not None),
+        "perception_s": sum(r.timings.perception for r in records) / steps,
+        "inference_s": sum(r.timings.inference for r in records) / steps,
+        "step_total_s": sum(r.timings.total for r in records) / steps,
         "prompt_tokens": usage.prompt_tokens,
         "completion_tokens": usage.completion_tokens,
         "total_tokens": usage.total_tokens,
         "cached_tokens": usage.cached_tokens,
+        "usage_unknown_steps": sum(1 for r in called if r.usage is None),
         "model": model,
-        "cost_usd": cost_usd(result.usage, model, prices),
+        "cost_usd": cost_usd(total, model, prices),
     }
 
 
@@ -147,39 +190,62 @@ def run_episode(
     run: int = 0,
     scoring: Scoring | None = None,
     prices: Mapping[str, Price] | None = None,
+    budget: Budget | None = None,
+    trace_dir: str | None = None,
     **rule: Any,
 ) -> EpisodeRow:
-    """Run one episode and measure it. Any exception becomes the row's ``error``.
+    """Run one episode and measure it.
 
-    Positions: the environment's dense path when it keeps one (a ``path()``
-    method returning every position it passed through, at most 0.25 m
-    apart, as VLN-CE records low-level steps), else its position after each
-    decision. TL, nDTW, SDTW and OSR are computed on them.
+    An episode the infrastructure ended (``eval.outcomes``: the MLLM's server after its
+    retries, the simulator, a missing extra or scene, the cap, any exception) is an error row
+    with the error's class and message and the tokens and dollars it spent; only an episode
+    that ended by what the agent did is scored. Positions: the environment's dense path when it
+    keeps one (a ``path()`` method returning every position it passed through, at most 0.25 m
+    apart, as VLN-CE records low-level steps), else its position after each decision.
 
     Args:
         scoring: the success rule, DTW mode and distance; or give them as
             :meth:`Scoring.make`'s keywords (``distance``, ``success_distance``,
             ``require_stop``, ``inclusive``, ``dtw``, ``protocol``).
+        budget: the evaluation's spending cap, asked before each model call.
+        trace_dir: write the navigator's trace of this run into this folder (the row names it).
     """
     scoring = Scoring.make(**rule) if scoring is None else scoring
-    base = {
-        "episode_id": str(episode.episode_id),
-        "run": run,
-        "scene": episode.scene_id,
-        "distance": scoring.distance,
-    }
-    positions: list[Vec3] = []
+    base: dict[str, Any] = {"episode_id": str(episode.episode_id), "run": run,
+                            "scene": episode.scene_id, "distance": scoring.distance}  # fmt: skip
+    trace = _trace_path(trace_dir, episode, run)
+    if trace is not None:
+        base["trace"] = f"{trace.parent.name}/{trace.name}"
+    walk: _Walk | None = None
     try:
         env = make_environment()
         env.reset(episode)
-        result = _walk(episode, env, make_navigator(env), positions)
-        scores = score_episode(episode, env, positions, result.stop_called, scoring)
-        return EpisodeRow(
-            **base, **scores, **_usage_fields(result, prices), positions=_compact(positions)
-        )
+        walk = _Walk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
+        result = walk.run(episode, trace)
+        base.update(_usage_fields(result.records, prices), done_reason=result.done_reason,
+                    positions=_compact(walk.positions))  # fmt: skip
+        failed = infrastructure_failure(result)
+        if failed is not None:
+            return EpisodeRow(**base, error=f"{failed[0]}: {failed[1]}", error_type=failed[0])
+        scores = score_episode(episode, env, walk.positions, result.stop_called, scoring)
+        return EpisodeRow(**base, **scores, stop_called=result.stop_called)
     except Exception as err:  # one failing episode never stops the others; recorded in its row
         summary = "".join(traceback.format_exception_only(type(err), err)).strip()
-        return EpisodeRow(**base, error=summary, positions=_compact(positions))
+        records = [] if walk is None else walk.navigator.records
+        base.update(_usage_fields(records, prices))
+        base["positions"] = [] if walk is None else _compact(walk.positions)
+        return EpisodeRow(**base, error=summary, error_type=type(err).__name__)
+
+
+def _budget(
+    max_cost_usd: float | None, known: list[EpisodeRow], pool: concurrent.futures.Executor
+) -> Budget:
+    """The cap's budget: what the results file spent already (errored attempts too) counts, and
+    its dearest step is the first estimate of a call; shared across processes unless threads."""
+    spent = sum(r.cost_usd or 0.0 for r in known)
+    step = max(((r.cost_usd or 0.0) / max(1, r.steps) for r in known), default=0.0)
+    threads = isinstance(pool, concurrent.futures.ThreadPoolExecutor)
+    return Budget(max_cost_usd, spent, step_usd=step, shared=not threads)
 
 
 def _checked(episodes: Iterable[Episode], runs: int, max_cost_usd: float | None) -> list[Episode]:
@@ -255,10 +321,10 @@ class _Plan:
         return {r.key: r for r in old if r.error is None and r.key in self.order}
 
     def report(self, rows: dict[tuple[str, int], EpisodeRow], scoring: Scoring,
-               stopped: str | None) -> Report:  # fmt: skip
+               stopped: str | None, **how: Any) -> Report:  # fmt: skip
         ordered = sorted((r for r in rows.values() if r.key in self.order),
                          key=lambda r: self.order[r.key])  # fmt: skip
-        return Report.from_rows(ordered, scoring, settings=self.settings, stopped=stopped)
+        return Report.from_rows(ordered, scoring, settings=self.settings, stopped=stopped, **how)
 
 
 def evaluate(
@@ -276,15 +342,16 @@ def evaluate(
     fresh: bool = False,
     prices: Mapping[str, Price] | None = None,
     max_cost_usd: float | None = None,
+    trace_dir: str | os.PathLike[str] | None = None,
+    errors_as_failures: bool = False,
     **rule: Any,
 ) -> Report:
     """Run ``episodes`` (``runs`` times each) and report their metrics.
 
     Args:
         episodes: the episodes (``load_r2r_ce(...)`` or the simulator's).
-        make_environment: builds a fresh :class:`Environment` (called once per
-            episode run, in the worker). Must be picklable for a process pool.
-        make_navigator: builds the :class:`Navigator` for an environment.
+        make_environment: builds a fresh :class:`Environment` for each episode run, in the
+            worker; ``make_navigator`` its :class:`Navigator` (picklable for a process pool).
         executor: any ``concurrent.futures.Executor`` (Dask's ``Client.get_executor()``, a
             ``ProcessPoolExecutor``, ...); a thread pool of ``workers`` threads when None.
         runs: repeated runs of every episode (the paper: four).
@@ -294,44 +361,49 @@ def evaluate(
         scoring: the success rule, DTW mode and distance in one object; or give them as
             :meth:`Scoring.make`'s keywords (``protocol``, ``success_distance``,
             ``require_stop``, ``inclusive``, ``dtw``, ``distance``; VLN-CE's by default).
-        settings: what else defines the run (MLLM, model, agent config, seeds, ...),
-            JSON-ready; recorded in the results file and compared on resume.
-        fresh: start the results file over instead of resuming.
+        settings: what else defines the run (MLLM, model, config, seeds), JSON-ready; recorded
+            and compared on resume (``fresh``: start the file over instead).
         prices: the price table for costs (``costs.PRICES`` by default).
-        max_cost_usd: stop launching episodes once the finished ones cost this much.
+        max_cost_usd: the spending cap, reserved before it is spent and checked before each
+            model call (``docs/evaluation.md``, "A cap that holds").
+        trace_dir: one navigator trace per episode run goes here (each row names its trace).
+        errors_as_failures: the headline counts error rows as failures (the report has both).
         progress: show a tqdm progress bar with the running SR.
 
-    A worker process that dies (out of memory, a crash in native code) makes its episode an
-    error row; the other episodes go on in a fresh pool.
+    An episode the infrastructure ended (``eval.outcomes``), or whose worker process died, is
+    an error row: never scored, run again on resume.
 
     Raises:
-        InvalidInputError: bad arguments (no episodes, runs < 1, an unknown protocol, DTW
-            mode or distance, a factory a process pool cannot pickle).
-        DatasetError: the results file was written with other settings (pass
-            ``fresh=True``), or is damaged before its last line.
+        InvalidInputError: bad arguments (no episodes, runs < 1, an unknown rule, a factory a
+            process pool cannot pickle).
+        DatasetError: the results file has other settings, a bad row, or is in use.
     """
     todo = _checked(episodes, runs, max_cost_usd)
     scoring = Scoring.make(**rule) if scoring is None else scoring
     plan = _Plan.make(todo, runs, scoring, settings)
     results = None if results_path is None else ResultsFile(results_path)
-    rows = plan.resumed([] if results is None else results.open(plan.settings, fresh=fresh))
+    old = [] if results is None else results.open(plan.settings, fresh=fresh)
+    rows = plan.resumed(old)
     jobs = [(e, r) for e, r in plan.runs if (str(e.episode_id), r) not in rows]
+    retried = {r.key for r in old if r.error is not None and r.key in plan.order} - set(rows)
     own = executor is None
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers) if own else executor
-    assert pool is not None
+    pool = executor or concurrent.futures.ThreadPoolExecutor(max_workers=workers)
     record = _Recorder(
         rows, results, _progress(len(jobs) + len(rows), len(rows)) if progress else None
     )
-    # one episode run with this evaluation's settings (a partial of a module-level function
-    # pickles, so process pools and Dask take it)
-    job = functools.partial(run_episode, make_environment=make_environment,
-                            make_navigator=make_navigator, scoring=scoring, prices=prices)  # fmt: skip
+    job = functools.partial(
+        run_episode, make_environment=make_environment, make_navigator=make_navigator,
+        scoring=scoring, prices=prices, trace_dir=None if trace_dir is None else os.fspath(trace_dir),
+    )  # fmt: skip
+    known = [r for r in old if r.key in plan.order]
+    budget = _budget(max_cost_usd, known, pool)
     try:
         check_picklable(pool, make_environment=make_environment, make_navigator=make_navigator)
-        cap = Cap(max_cost_usd, sum(r.cost_usd or 0.0 for r in rows.values()))
-        stopped = run_jobs(jobs, job, pool, record, cap, scoring.distance)
+        stopped = run_jobs(jobs, job, pool, record, budget, scoring.distance, workers, known)
     finally:
         record.close()
+        budget.close()
         if own:
             pool.shutdown(wait=True)
-    return plan.report(rows, scoring, stopped)
+    counts = {"resumed": len(plan.resumed(old)), "retried": len(retried)}
+    return plan.report(rows, scoring, stopped, errors_as_failures=errors_as_failures, **counts)

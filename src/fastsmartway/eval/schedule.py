@@ -1,36 +1,131 @@
-"""Scheduling an evaluation's episode runs on an executor: the spending cap, and the re-run of
-jobs a dead worker took down with its pool (``docs/evaluation.md``)."""
+"""Scheduling an evaluation's episode runs on an executor: the spending cap that holds (money is
+reserved before it is spent), and the re-run of jobs a dead worker took down with its pool
+(``docs/evaluation.md``, "What a paid run guarantees")."""
 
 from __future__ import annotations
 
 import concurrent.futures
 import pickle
+import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from ..episode import Episode
 from ..errors import InvalidInputError
 from .results import EpisodeRow
 
-__all__ = ["Cap", "check_picklable", "run_jobs"]
+__all__ = ["Budget", "check_picklable", "run_jobs"]
 
 Job = tuple[Episode, int]
 
 
-@dataclass
-class Cap:
-    """A spending cap in USD over the rows recorded so far (None: no cap)."""
+class Budget:
+    """The money of one evaluation: what finished runs cost, what running ones have spent so
+    far, and the cap. Shared by the scheduler and every running episode, which asks before each
+    model call (:meth:`may_call`) and reports each step's cost (:meth:`spend`).
 
-    max_usd: float | None
-    spent_usd: float = 0.0
+    Across processes (a process pool, Dask on this machine) the counters live in a
+    ``multiprocessing`` manager the workers reach over a local socket; in threads, in a dict.
 
-    def add(self, row: EpisodeRow) -> None:
-        self.spent_usd += row.cost_usd or 0.0
+    Args:
+        max_usd: the cap (None: no cap, nothing is checked).
+        spent_usd: the cost of the runs already done (a resumed file's rows).
+        step_usd: the dearest step seen so far (from those rows), the first estimate of a call.
+        shared: keep the counters in a manager process (for pools of processes).
+    """
+
+    def __init__(
+        self,
+        max_usd: float | None,
+        spent_usd: float = 0.0,
+        *,
+        step_usd: float = 0.0,
+        shared: bool = False,
+    ):
+        self.max_usd = max_usd
+        self._manager: Any = None
+        if shared and max_usd is not None:
+            import multiprocessing
+
+            self._manager = multiprocessing.Manager()
+            self._live: Any = self._manager.dict()
+            self._lock: Any = self._manager.Lock()
+        else:
+            self._live = {}
+            self._lock = threading.Lock()
+        self._live["done"] = float(spent_usd)
+        self._live["step_max"] = float(step_usd)
+
+    def __getstate__(self) -> dict[str, Any]:
+        if self.max_usd is not None and self._manager is None:
+            raise TypeError("a thread-pool Budget does not cross processes (make it shared=True)")
+        return {"max_usd": self.max_usd, "_live": self._live, "_lock": self._lock, "_manager": None}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     @property
-    def reached(self) -> bool:
-        return self.max_usd is not None and self.spent_usd >= self.max_usd
+    def handle(self) -> Budget | None:
+        """What a running episode is given: this budget, or None when there is no cap."""
+        return None if self.max_usd is None else self
+
+    @property
+    def spent_usd(self) -> float:
+        """Finished runs' cost plus what running ones have spent so far."""
+        with self._lock:
+            return float(sum(v for k, v in self._live.items() if k != "step_max"))
+
+    def may_call(self, key: str, next_call_usd: float | None = None) -> bool:
+        """Whether the next model call of run ``key`` fits under the cap: the spend so far
+        (every run's, reservations of calls in flight included) plus that call's estimate (the
+        dearest step seen so far, when not given). A call allowed is reserved at once, so
+        workers checking at the same moment cannot all pass on the same dollars."""
+        if self.max_usd is None:
+            return True
+        with self._lock:
+            spent = sum(v for k, v in self._live.items() if k != "step_max")
+            estimate = self._live["step_max"] if next_call_usd is None else next_call_usd
+            if spent + estimate > self.max_usd:
+                return False
+            self._live[f"pending:{key}"] = estimate
+            return True
+
+    def spend(self, key: str, usd: float) -> None:
+        """Run ``key`` spent ``usd`` on one step (its reservation, if any, is released)."""
+        if self.max_usd is None:
+            return
+        with self._lock:
+            self._live.pop(f"pending:{key}", None)
+            self._live[key] = self._live.get(key, 0.0) + usd
+            self._live["step_max"] = max(self._live["step_max"], usd)
+
+    def finish(self, key: str, row: EpisodeRow) -> None:
+        """Run ``key`` ended: its row's cost replaces what it reported step by step."""
+        with self._lock:
+            self._live.pop(key, None)
+            self._live.pop(f"pending:{key}", None)
+            self._live["done"] = self._live["done"] + (row.cost_usd or 0.0)
+
+    def may_launch(self, running: Sequence[str], episode_usd: float | None) -> bool:
+        """Whether one more run may start: spent + reserved < cap, where reserved covers each
+        running run (``running``: their keys) and the new one at ``episode_usd`` each (the
+        mean cost of finished runs), or what a running one has already spent when more.
+        Before any run has finished the reservation is 0 and the per-call check holds."""
+        if self.max_usd is None:
+            return True
+        estimate = episode_usd or 0.0
+        with self._lock:
+            done = self._live["done"]
+            committed = sum(
+                max(self._live.get(k, 0.0) + self._live.get(f"pending:{k}", 0.0), estimate)
+                for k in running
+            )
+        return bool(done + committed + estimate < self.max_usd)
+
+    def close(self) -> None:
+        if self._manager is not None:
+            self._manager.shutdown()
+            self._manager = None
 
 
 def check_picklable(pool: concurrent.futures.Executor, **factories: Any) -> None:
@@ -58,7 +153,13 @@ def _worker_died(episode: Episode, run: int, distance: str, err: BaseException) 
         scene=episode.scene_id,
         distance=distance,
         error=f"the worker process running this episode died ({type(err).__name__})",
+        error_type="BrokenProcessPool",
     )
+
+
+def _mean_cost(rows: Sequence[EpisodeRow]) -> float | None:
+    costs = [r.cost_usd for r in rows if r.cost_usd is not None and r.error is None]
+    return sum(costs) / len(costs) if costs else None
 
 
 def run_jobs(
@@ -66,49 +167,91 @@ def run_jobs(
     job: Callable[..., EpisodeRow],
     pool: concurrent.futures.Executor,
     record: Callable[[EpisodeRow], None],
-    cap: Cap,
+    budget: Budget,
+    distance: str,
+    workers: int,
+    known: Sequence[EpisodeRow] = (),
+) -> str | None:
+    """Run every job on ``pool``, at most ``workers`` at a time, handing each row to ``record``;
+    returns why the run stopped launching (the cap), or None.
+
+    A run is launched only while the budget allows it (:meth:`Budget.may_launch`, reserving
+    the mean cost of the runs finished so far, ``known`` ones of a resumed file included). A dead
+    worker breaks the whole pool: every unfinished job fails with it; each is run again alone
+    in a fresh one-worker pool, under the same cap, and the one that kills its worker again
+    is the culprit and becomes an error row.
+    """
+    queue = list(jobs)
+    finished: list[EpisodeRow] = list(known)
+    running: dict[concurrent.futures.Future[EpisodeRow], Job] = {}
+    broken: list[Job] = []
+    stopped: str | None = None
+
+    def finish(row: EpisodeRow, key: Job) -> None:
+        budget.finish(_key(key), row)
+        finished.append(row)
+        record(row)
+
+    while queue or running:
+        while queue and len(running) < workers and stopped is None and not broken:
+            if not budget.may_launch([_key(k) for k in running.values()], _mean_cost(finished)):
+                stopped = _capped(budget, len(queue))
+                break
+            episode, run = queue.pop(0)
+            running[pool.submit(job, episode, run=run, budget=budget.handle)] = (episode, run)
+        if not running:
+            break
+        done, _ = concurrent.futures.wait(running, return_when=concurrent.futures.FIRST_COMPLETED)
+        for future in done:
+            key = running.pop(future)
+            try:
+                finish(future.result(), key)
+            except concurrent.futures.BrokenExecutor:
+                broken.append(key)
+        if broken and not running:
+            break  # the pool is dead: what is left runs in a fresh one below
+    if not broken:
+        return stopped  # what is left in the queue was held back by the cap: it stays to resume
+    # the pool died: its failed jobs, and those it never started, run one by one in fresh pools
+    rest = broken + ([] if stopped else queue)
+    capped = _rerun_alone(rest, job, record=finish, budget=budget, distance=distance)
+    return stopped or capped
+
+
+def _key(job: Job) -> str:
+    return f"{job[0].episode_id}#{job[1]}"
+
+
+def _capped(budget: Budget, left: int) -> str:
+    return (
+        f"the spending cap of ${budget.max_usd:g} would be passed (${budget.spent_usd:.4f} spent "
+        f"or reserved); {left} episode run(s) not launched"
+    )
+
+
+def _rerun_alone(
+    queue: list[Job],
+    job: Callable[..., EpisodeRow],
+    *,
+    record: Callable[[EpisodeRow, Job], None],
+    budget: Budget,
     distance: str,
 ) -> str | None:
-    """Run every job on ``pool``, handing each row to ``record`` as it finishes; returns why
-    the run stopped early (the cap), or None.
-
-    A dead worker breaks the whole pool: every unfinished job fails with it. Each is run
-    again alone in a fresh one-worker pool; the one that kills its worker again is the
-    culprit and becomes an error row.
-    """
-    stopped: str | None = None
-    futures = {pool.submit(job, episode, run=run): (episode, run) for episode, run in jobs}
-    broken: list[Job] = []
-    for future in concurrent.futures.as_completed(futures):
-        if future.cancelled():
-            continue
-        try:
-            row = future.result()
-        except concurrent.futures.BrokenExecutor:
-            broken.append(futures[future])
-            continue
-        cap.add(row)
-        record(row)
-        if cap.reached and stopped is None:
-            cancelled = sum(1 for f in futures if f.cancel())
-            stopped = (
-                f"the spending cap of ${cap.max_usd:g} was reached (${cap.spent_usd:.4f}); "
-                f"{cancelled} episode run(s) not launched"
-            )
     spare: concurrent.futures.Executor | None = None
     try:
-        for episode, run in broken:
+        for index, (episode, run) in enumerate(queue):
+            if not budget.may_launch([], None):
+                return _capped(budget, len(queue) - index)  # the cap holds for re-runs too
             if spare is None:
                 spare = concurrent.futures.ProcessPoolExecutor(max_workers=1)
             try:
-                row = spare.submit(job, episode, run=run).result()
+                row = spare.submit(job, episode, run=run, budget=budget.handle).result()
             except concurrent.futures.BrokenExecutor as err:
                 spare.shutdown(wait=False, cancel_futures=True)
                 spare = None
                 row = _worker_died(episode, run, distance, err)
-            cap.add(row)
-            record(row)
+            record(row, (episode, run))
     finally:
         if spare is not None:
             spare.shutdown(wait=True)
-    return stopped
+    return None

@@ -15,7 +15,7 @@ from numba import njit
 _NO_HIT = -1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _column_slabs(boxes, ox, oy, dx, dy, near, far, face):
     """Per box, the ray parameters where the column's vertical plane enters and leaves its
     footprint (``near > far``: missed), and the axis of the face it enters by."""
@@ -47,49 +47,6 @@ def _column_slabs(boxes, ox, oy, dx, dy, near, far, face):
         face[b] = f
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _background(up, cam_h, ceiling, ox, oy, dx, dy, rooms, room_labels):
-    """(z-depth, label, shade) of the floor or ceiling a pixel sees (inf: neither)."""
-    if up < 0.0:  # the floor
-        t = -cam_h / up
-        px = ox + t * dx
-        py = oy + t * dy
-        label = 0
-        for r in range(rooms.shape[0]):
-            if rooms[r, 0] <= px <= rooms[r, 2] and rooms[r, 1] <= py <= rooms[r, 3]:
-                label = room_labels[r]
-                break
-        return t, label, 0.85
-    if up > 0.0:  # the ceiling
-        return (ceiling - cam_h) / up, 2, 0.95
-    return np.inf, _NO_HIT, 0.0
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _box_entry(t0, t1, z0, z1, up, cam_h):
-    """Where a pixel's ray enters a box it crosses in plan (``t0..t1``), within its heights
-    ``z0..z1``: (t, through its top or bottom); t = inf when it passes above or below."""
-    if t0 > t1 or t1 <= 0.0:
-        return np.inf, False
-    top = False
-    if up == 0.0:
-        if cam_h < z0 or cam_h > z1:
-            return np.inf, False
-    else:
-        a = (z0 - cam_h) / up
-        c = (z1 - cam_h) / up
-        if a > c:
-            a, c = c, a
-        if a > t0:
-            t0 = a
-            top = True
-        if c < t1:
-            t1 = c
-        if t0 > t1:
-            return np.inf, False
-    return (t0 if t0 > 0.0 else 1e-6), top
-
-
 @njit(cache=True, nogil=True)
 def render(
     boxes, box_labels, rooms, room_labels, width, height, fx, fy, cx, cy, ox, oy, cam_h, yaw,
@@ -118,15 +75,52 @@ def render(
         _column_slabs(boxes, ox, oy, dx, dy, near, far, face)
         for v in range(height):
             up = -(v - cy) / fy
-            best, best_label, best_shade = _background(
-                up, cam_h, ceiling, ox, oy, dx, dy, rooms, room_labels
-            )
+            best = np.inf
+            best_label = _NO_HIT
+            best_shade = 0.0
+            if up < 0.0:  # the floor
+                best = -cam_h / up
+                px = ox + best * dx
+                py = oy + best * dy
+                best_label = 0
+                for r in range(rooms.shape[0]):
+                    if rooms[r, 0] <= px <= rooms[r, 2] and rooms[r, 1] <= py <= rooms[r, 3]:
+                        best_label = room_labels[r]
+                        break
+                best_shade = 0.85
+            elif up > 0.0:  # the ceiling
+                best = (ceiling - cam_h) / up
+                best_label = 2
+                best_shade = 0.95
             for b in range(n):
-                t, top = _box_entry(near[b], far[b], boxes[b, 4], boxes[b, 5], up, cam_h)
-                if t < best:
-                    best = t
+                t0 = near[b]
+                t1 = far[b]
+                if t0 > t1 or t1 <= 0.0:
+                    continue
+                z0 = boxes[b, 4]
+                z1 = boxes[b, 5]
+                side = True
+                if up == 0.0:
+                    if cam_h < z0 or cam_h > z1:
+                        continue
+                else:
+                    a = (z0 - cam_h) / up
+                    c = (z1 - cam_h) / up
+                    if a > c:
+                        a, c = c, a
+                    if a > t0:
+                        t0 = a
+                        side = False
+                    if c < t1:
+                        t1 = c
+                    if t0 > t1:
+                        continue
+                if t0 <= 0.0:
+                    t0 = 1e-6
+                if t0 < best:
+                    best = t0
                     best_label = box_labels[b]
-                    best_shade = 1.0 if top else (0.8 if face[b] == 0 else 0.65)
+                    best_shade = 1.0 if not side else (0.8 if face[b] == 0 else 0.65)
             if best < np.inf:
                 depth[v, u] = best
                 labels[v, u] = best_label
