@@ -325,3 +325,44 @@ def test_preflight_names_the_url_and_the_problem():
         url = server.url
     with pytest.raises(MLLMConnectionError, match=rf"preflight: {url}/models: cannot connect"):
         preflight("m", url)
+
+
+# -- looking again without a model ---------------------------------------------------------
+
+
+def cli(*args, cwd=None):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-m", "fastsmartway.cli", *args], capture_output=True, text=True,
+        timeout=600, cwd=cwd,
+    )  # fmt: skip
+
+
+def test_replay_reproduces_the_rows_and_rescore_needs_no_model(tmp_path):
+    """`eval --replay DIR` runs every scored episode again from its trace's replies and gets
+    the same row, byte for byte but for the measured seconds and the trace's name;
+    `eval --rescore DIR` rebuilds the report under another rule from the rows alone."""
+    from fastsmartway.eval.offline import comparable, read_results
+
+    out = tmp_path / "ev"
+    done = cli("eval", "--episodes", "3", "--mllm", "oracle", "--no-progress", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    replay = cli("eval", "--replay", str(out))
+    assert replay.returncode == 0, replay.stderr
+    assert "3 reproduced their rows exactly" in replay.stdout
+    # the comparison is not vacuous: a changed decision changes the row
+    settings, rows = read_results(out)
+    edited = rows[0].model_copy(update={"path_length": rows[0].path_length + 0.5})
+    assert comparable(edited) != comparable(rows[0])
+    rescored = cli("eval", "--rescore", str(out), "--protocol", "opennav")
+    assert rescored.returncode == 0, rescored.stderr
+    report = json.loads((out / "report-opennav-exact.json").read_text())
+    original = json.loads((out / "report.json").read_text())
+    assert report["protocol"] == "opennav"
+    assert report["require_stop"] is False
+    # OSR and NE do not depend on the stop rule: the rescored rows agree with the originals
+    for a, b in zip(report["rows"], original["rows"], strict=True):
+        assert a["navigation_error"] == pytest.approx(b["navigation_error"], abs=0.01)
+        assert a["success"] >= b["success"]  # no stop needed: at least as many successes

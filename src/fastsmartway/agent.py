@@ -173,6 +173,26 @@ class AgentConfig:
             out[f.name] = value
         return out
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> AgentConfig:
+        """The settings :meth:`to_dict` wrote (a trace header's ``config``).
+
+        Raises:
+            InvalidInputError: an unknown setting or a bad value.
+        """
+        if not isinstance(data, dict):
+            raise InvalidInputError(f"config: expected a settings object, got {data!r:.80}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise InvalidInputError(f"config: unknown settings {unknown}")
+        values: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in data.items()
+        }
+        if isinstance(values.get("describer"), dict):
+            values["describer"] = DescriberConfig(**values["describer"])
+        return cls(**values)
+
 
 @dataclass(frozen=True, slots=True)
 class Failure:

@@ -155,6 +155,15 @@ def _eval_trust_flags(ev: argparse.ArgumentParser) -> None:
     ev.add_argument(
         "--price-file", help="JSON {model: {input, output, cached_input}}, USD per 1M tokens"
     )
+    offline = ev.add_mutually_exclusive_group()
+    offline.add_argument(
+        "--rescore", metavar="DIR",
+        help="rebuild the report of the eval in DIR under --protocol/--dtw; no model is asked",
+    )  # fmt: skip
+    offline.add_argument(
+        "--replay", metavar="DIR",
+        help="run the eval in DIR again from its traces' replies and compare the rows",
+    )  # fmt: skip
 
 
 def _describe_parser(commands: Any) -> None:
@@ -497,10 +506,53 @@ def _eval_checks(args: argparse.Namespace, choice: str, model: str | None, price
             chat.preflight()
 
 
+def _offline_inputs(args: argparse.Namespace, folder: str) -> tuple[Any, Any, Any, Any]:
+    """Settings, rows, episodes and an environment factory of the eval in ``folder``."""
+    from .eval.offline import read_results
+    from .habitat import HabitatFactory
+    from .sim import ProceduralEnvironment, procedural_episodes
+
+    settings, rows = read_results(folder)
+    ids = settings.get("episodes") or []
+    if settings.get("dataset") == "r2r-ce":
+        make_environment: Any = HabitatFactory(
+            args.scenes, python=args.habitat_python, backend=args.habitat_backend
+        )
+        return settings, rows, _habitat_episodes(args), make_environment
+    episodes = procedural_episodes(max(1, len(ids)), int(settings.get("seed") or 0))
+    return settings, rows, episodes, ProceduralEnvironment
+
+
+def _eval_offline(args: argparse.Namespace) -> int:
+    """--rescore: the report under another rule; --replay: the rows again from the traces."""
+    from .eval.offline import comparable, replay_rows, rescore
+    from .eval.scoring import Scoring
+
+    folder = args.rescore or args.replay
+    settings, rows, episodes, make_environment = _offline_inputs(args, folder)
+    scoring = Scoring.make(args.protocol, dtw=args.dtw)
+    if args.rescore:
+        report = rescore(rows, episodes, make_environment, scoring, settings)
+        stem = f"report-{args.protocol}-{args.dtw}"
+        json_path, md_path = report.write(folder, stem)
+        print(report.markdown())
+        print(f"Wrote {json_path} and {md_path} (no model was asked)")
+        return 0
+    pairs = replay_rows(folder, rows, episodes, make_environment, scoring)
+    differing = [a.key for a, b in pairs if comparable(a) != comparable(b)]
+    print(f"Replayed {len(pairs)} run(s) from their traces: {len(pairs) - len(differing)} "
+          "reproduced their rows exactly (measured seconds and trace names aside)")  # fmt: skip
+    if differing:
+        raise CommandError(f"{len(differing)} replayed row(s) differ: {differing[:10]}")
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from .eval.runner import evaluate
     from .sim import ProceduralEnvironment, procedural_episodes
 
+    if args.rescore or args.replay:
+        return _eval_offline(args)
     if (args.episodes is not None and args.episodes < 1) or args.runs < 1 or args.workers < 1:
         raise CommandError("--episodes, --runs and --workers must be positive")
     config = _config(args)  # a bad setting fails before anything is written

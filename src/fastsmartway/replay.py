@@ -12,15 +12,16 @@ import json
 import os
 import threading
 from collections import defaultdict, deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from .chat import Prompt
 from .errors import RecordingError, ReplayMissError
 from .protocols import MLLM, Completion, Usage
+from .records import StepRecord
 
-__all__ = ["RecordingMLLM", "ReplayMLLM", "prompt_key"]
+__all__ = ["RecordingMLLM", "ReplayMLLM", "TraceMLLM", "TraceTagger", "prompt_key"]
 
 
 def prompt_key(prompt: Prompt, response_schema: Mapping[str, Any] | None) -> str:
@@ -106,3 +107,48 @@ class ReplayMLLM:
 
     def __repr__(self) -> str:
         return f"ReplayMLLM({str(self.path)!r})"
+
+
+class TraceMLLM:
+    """Answers from a navigator trace: each step's recorded replies (re-asks included), in
+    order, with their model and usage. A run on the same deterministic environment with the
+    same settings then takes every decision it took (``fastsmartway eval --replay``).
+
+    Raises:
+        ReplayMissError: asked more often than the trace answered (the run diverged), or at a
+            step whose model call failed when it was recorded (not replayable).
+    """
+
+    def __init__(self, records: Sequence[StepRecord]) -> None:
+        self._answers: deque[Completion | str] = deque()
+        for record in records:
+            for i, text in enumerate(record.replies):
+                # the step's usage is the sum over its attempts: all of it on the first
+                usage = record.usage if i == 0 or record.usage is None else Usage()
+                self._answers.append(Completion(text, record.model or "", usage))
+            if not record.replies and (record.failure or "").startswith("mllm"):
+                self._answers.append(f"step {record.index} failed when recorded: {record.failure}")
+        self._lock = threading.Lock()
+
+    def complete(
+        self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
+    ) -> Completion:
+        with self._lock:
+            if not self._answers:
+                raise ReplayMissError("the trace holds no more replies: the replayed run diverged")
+            answer = self._answers.popleft()
+        if isinstance(answer, str):
+            raise ReplayMissError(answer)
+        return answer
+
+
+class TraceTagger:
+    """Object tags from a navigator trace, one step's tags per call, in order."""
+
+    def __init__(self, records: Sequence[StepRecord]) -> None:
+        self._tags = deque([list(map(list, r.tags)) for r in records if r.tags])
+
+    def tag(self, images: Sequence[Any]) -> list[list[str]]:
+        if not self._tags:
+            raise ReplayMissError("the trace holds no more tags: the replayed run diverged")
+        return self._tags.popleft()

@@ -28,7 +28,7 @@ from ..navigator import Navigator
 from ..protocols import Robot, Sensor, Usage
 from ..records import EpisodeResult, StepRecord, sum_usage
 from . import metrics
-from .costs import Price, cost_usd
+from .costs import Price, cost_usd, price_for
 from .outcomes import infrastructure_failure
 from .report import Report
 from .results import EpisodeRow, ResultsFile
@@ -248,7 +248,18 @@ def _budget(
     return Budget(max_cost_usd, spent, step_usd=step, shared=not threads)
 
 
-def _checked(episodes: Iterable[Episode], runs: int, max_cost_usd: float | None) -> list[Episode]:
+def _checked(
+    episodes: Iterable[Episode],
+    runs: int,
+    max_cost_usd: float | None,
+    model: Any = None,
+    prices: Mapping[str, Price] | None = None,
+) -> list[Episode]:
+    if max_cost_usd is not None and isinstance(model, str) and price_for(model, prices) is None:
+        raise InvalidInputError(
+            f"max_cost_usd: the model {model!r} (settings) has no price, so the cap could not "
+            "hold; pass prices= with its price"
+        )
     todo = list(episodes)
     if not todo:
         raise InvalidInputError("episodes: expected at least one episode, got none")
@@ -378,7 +389,7 @@ def evaluate(
             process pool cannot pickle).
         DatasetError: the results file has other settings, a bad row, or is in use.
     """
-    todo = _checked(episodes, runs, max_cost_usd)
+    todo = _checked(episodes, runs, max_cost_usd, (settings or {}).get("model"), prices)
     scoring = Scoring.make(**rule) if scoring is None else scoring
     plan = _Plan.make(todo, runs, scoring, settings)
     results = None if results_path is None else ResultsFile(results_path)

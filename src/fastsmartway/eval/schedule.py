@@ -105,6 +105,11 @@ class Budget:
             self._live.pop(key, None)
             self._live.pop(f"pending:{key}", None)
             self._live["done"] = self._live["done"] + (row.cost_usd or 0.0)
+        if self.max_usd is not None and row.cost_usd is None and row.total_tokens:
+            self.unpriced = row.model or "(no model name)"
+
+    unpriced: str | None = None
+    """A model whose tokens had no price: the cap cannot hold, nothing more is launched."""
 
     def may_launch(self, running: Sequence[str], episode_usd: float | None) -> bool:
         """Whether one more run may start: spent + reserved < cap, where reserved covers each
@@ -113,6 +118,8 @@ class Budget:
         Before any run has finished the reservation is 0 and the per-call check holds."""
         if self.max_usd is None:
             return True
+        if self.unpriced is not None:
+            return False
         estimate = episode_usd or 0.0
         with self._lock:
             done = self._live["done"]
@@ -223,6 +230,11 @@ def _key(job: Job) -> str:
 
 
 def _capped(budget: Budget, left: int) -> str:
+    if budget.unpriced is not None:
+        return (
+            f"the model {budget.unpriced!r} has no price, so the spending cap cannot hold; "
+            f"{left} episode run(s) not launched (give its prices)"
+        )
     return (
         f"the spending cap of ${budget.max_usd:g} would be passed (${budget.spent_usd:.4f} spent "
         f"or reserved); {left} episode run(s) not launched"
