@@ -353,7 +353,7 @@ def test_replay_reproduces_the_rows_and_rescore_needs_no_model(tmp_path):
     assert replay.returncode == 0, replay.stderr
     assert "3 reproduced their rows exactly" in replay.stdout
     # the comparison is not vacuous: a changed decision changes the row
-    settings, rows = read_results(out)
+    _settings, rows = read_results(out)
     edited = rows[0].model_copy(update={"path_length": rows[0].path_length + 0.5})
     assert comparable(edited) != comparable(rows[0])
     rescored = cli("eval", "--rescore", str(out), "--protocol", "opennav")
