@@ -73,6 +73,7 @@ PUBLIC = [
     "RetriesExhaustedError",
     "RetryPolicy",
     "Robot",
+    "RobotError",
     "Sensor",
     "ServerError",
     "SimulatorError",

@@ -134,8 +134,9 @@ def test_a_move_turns_then_translates_from_odometry():
     """Move(20, 1.0) in the open: rotate_by then translate_by; the result comes from odometry."""
     body = FakeStretch()
     result = StretchRobot(body, camera(body, wall=False)).execute(Move(20.0, 1.0))
-    assert body.base.rotations == pytest.approx([math.radians(20.0)])
-    assert body.base.translations == [1.0]
+    # the turn, then the halt every motion ends with (a zero increment)
+    assert body.base.rotations == pytest.approx([math.radians(20.0), 0.0])
+    assert body.base.translations == [1.0, 0.0]
     assert result.turned_deg == pytest.approx(20.0)
     assert result.moved_m == pytest.approx(1.0, abs=0.02)
     assert not result.guard_stopped

@@ -90,6 +90,7 @@ from .errors import (
     ReplayMissError as ReplayMissError,
     RequestRejectedError as RequestRejectedError,
     RetriesExhaustedError as RetriesExhaustedError,
+    RobotError as RobotError,
     ServerError as ServerError,
     SimulatorError as SimulatorError,
     TemplateError as TemplateError,

@@ -6,6 +6,7 @@ Errors are one line on stderr and exit status 2; ``--help`` works for every comm
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -257,6 +258,9 @@ def _parser() -> argparse.ArgumentParser:
         prog="fastsmartway",
         description="Fast-SmartWay: zero-shot VLN from three frontal RGB-D views.",
     )
+    from ._version import __version__
+
+    parser.add_argument("--version", action="version", version=f"fastsmartway {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (_demo_parser, _eval_parser, _describe_parser, _prompt_parser, _robot_parsers):
         add(commands)
@@ -711,9 +715,22 @@ def _habitat_check(args: argparse.Namespace) -> int:
 
 
 def _out_folder(value: str) -> Path:
+    """The output folder, made if missing.
+
+    Raises:
+        CommandError: empty, a file, or a folder that cannot be made (said in one line).
+    """
     if not value.strip():
         raise CommandError("--out: expected a folder name, got an empty string")
-    return Path(value)
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise CommandError(f"--out {value}: a file is there; expected a folder for the output")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise CommandError(f"--out {value}: cannot make the folder ({reason})") from err
+    return path
 
 
 MAX_DEPTH_FILE_BYTES = 256 * 1024 * 1024
@@ -723,6 +740,8 @@ def _load_depth(path: str, scale: float | None) -> Any:
     import numpy as np
 
     file = Path(path)
+    if file.is_dir():
+        raise CommandError(f"{path}: a folder; expected a depth image file (.npy or .png)")
     if not file.is_file():
         raise CommandError(f"{path}: no such file")
     if file.stat().st_size > MAX_DEPTH_FILE_BYTES:
@@ -909,8 +928,42 @@ def _prompt(args: argparse.Namespace) -> int:
     return 0
 
 
+class _PipeSafe:
+    """stdout that a reader closing early (``fastsmartway demo | head -3``) cannot break: the
+    rest of the output goes nowhere and the command goes on (its files are still written)."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self._closed = False
+
+    def write(self, text: str) -> int:
+        if not self._closed:
+            try:
+                return int(self._stream.write(text))
+            except BrokenPipeError:
+                self._closed = True
+                # later flushes (at exit too) go to /dev/null instead of raising again
+                with contextlib.suppress(OSError, ValueError):
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+        return len(text)
+
+    def flush(self) -> None:
+        if not self._closed:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._closed = True
+                with contextlib.suppress(OSError, ValueError):
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
+    if not isinstance(sys.stdout, _PipeSafe):
+        sys.stdout = _PipeSafe(sys.stdout)
     args = _parser().parse_args(argv)
     from .errors import FastSmartWayError
 

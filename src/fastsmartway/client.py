@@ -364,12 +364,16 @@ class OpenAIChat:
                         f"{variable}: expected a {kind.__name__}, got {env[variable]!r}"
                     ) from err
         if env.get("FASTSMARTWAY_MAX_RETRIES"):
+            raw = env["FASTSMARTWAY_MAX_RETRIES"]
             try:
-                kwargs["retry"] = RetryPolicy(max_retries=int(env["FASTSMARTWAY_MAX_RETRIES"]))
-            except ValueError as err:
+                retries = int(raw)
+            except ValueError:
+                retries = -1
+            if retries < 0:
                 raise InvalidInputError(
-                    f"FASTSMARTWAY_MAX_RETRIES: expected an integer, got {env['FASTSMARTWAY_MAX_RETRIES']!r}"
-                ) from err
+                    f"FASTSMARTWAY_MAX_RETRIES: expected a whole number of retries >= 0, got {raw!r}"
+                )
+            kwargs["retry"] = RetryPolicy(max_retries=retries)
         model = overrides.pop("model", None) or env.get("FASTSMARTWAY_MODEL")
         if not model:
             raise InvalidInputError(

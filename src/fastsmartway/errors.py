@@ -22,7 +22,8 @@
     ├── TraceError                            a trace file is malformed
     ├── SimulatorError                        an outside simulator (habitat, its bridge) failed
     ├── RecordingError                        a RecordingMLLM file is malformed
-    └── CapReachedError                       an evaluation's spending cap stopped an episode
+    ├── CapReachedError                       an evaluation's spending cap stopped an episode
+    └── RobotError                            the robot could not carry out a command (halted)
 
 Every exception the package raises on purpose derives from
 :class:`FastSmartWayError`, so a robot stack can catch the package's errors in
@@ -53,6 +54,7 @@ __all__ = [
     "ReplayMissError",
     "RequestRejectedError",
     "RetriesExhaustedError",
+    "RobotError",
     "ServerError",
     "SimulatorError",
     "TemplateError",
@@ -204,3 +206,9 @@ class RecordingError(FastSmartWayError):
 class CapReachedError(FastSmartWayError):
     """An evaluation's spending cap would be passed by the next model call: the episode stops at
     that step boundary and becomes a "capped" error row, resumed by a run with a higher cap."""
+
+
+class RobotError(FastSmartWayError):
+    """The robot could not carry out a command: a timeout with the base short of its target, a
+    fault of its driver. The adapter halted the base before raising; the navigator ends the
+    episode and records why."""

@@ -214,9 +214,21 @@ class Navigator:
         Raises:
             InvalidInputError: the instruction is empty or not text.
             TraceError: the trace file exists already or cannot be created.
+            NavigationError: called while a ``step()`` runs (the step would land in the new
+                episode's trace and the new episode would skip its panorama).
         """
         if not isinstance(instruction, str) or not instruction.strip():
             raise InvalidInputError(f"instruction: expected a non-empty str, got {instruction!r}")
+        if not self._busy.acquire(blocking=False):
+            raise NavigationError(
+                "reset() called while a step() of this Navigator is running; wait for it"
+            )
+        try:
+            self._reset(instruction, trace_path)
+        finally:
+            self._busy.release()
+
+    def _reset(self, instruction: str, trace_path: str | os.PathLike[str] | None) -> None:
         self._close_trace()
         self._instruction = instruction
         self._state = agent.initial_state()

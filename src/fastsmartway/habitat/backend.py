@@ -78,18 +78,48 @@ def in_process_backend(**sensors: Any) -> HabitatBackend:
     return backend
 
 
+_SECRET_WORDS = ("KEY", "TOKEN", "SECRET", "PASSWORD", "CREDENTIAL")
+_ARRAY_DTYPES = frozenset(
+    {"float32", "float64", "uint8", "uint16", "int16", "int32", "int64", "bool"}
+)
+MAX_HEADER_BYTES = 64 * 1024
+"""The longest protocol line the adapter reads from the bridge."""
+MAX_ARRAY_BYTES = 512 * 1024 * 1024
+"""The most array bytes one answer may announce."""
+
+
+def child_environment(environ: dict[str, str] | None = None) -> dict[str, str]:
+    """The bridge's environment: this one's, without secrets (API keys, tokens, passwords:
+    the habitat child needs none of them)."""
+    source = dict(os.environ if environ is None else environ)
+    return {
+        k: v
+        for k, v in source.items()
+        if not any(word in k.upper() for word in _SECRET_WORDS)
+        and not k.upper().startswith(("OPENAI_", "AZURE_OPENAI_"))
+    }
+
+
 class BridgeBackend:
-    """habitat-sim in another interpreter, driven over stdin/stdout (``bridge_server.py``).
+    """habitat-sim in another interpreter, driven over a private pipe (``bridge_server.py``:
+    the child keeps the protocol on copies of its stdin and stdout and points its fd 1 at
+    stderr, so nothing else it prints can shift a reply).
+
+    A bridge that failed once (died, timed out, broke the protocol) is killed and marked
+    ``failed``; it is never used again (:class:`~fastsmartway.habitat.HabitatFactory` makes a
+    fresh one for the next episode).
 
     Args:
         python: the interpreter that can ``import habitat_sim`` (VLN-CE's Python 3.8).
         depth_px, rgb_px, hfov_deg, height_m: the sensors.
         backend: ``"module:Class"`` to serve instead of habitat-sim (the tests' stand-in).
-        env: the server's environment (by default this one's).
+        env: the server's environment (by default this one's), secrets removed.
+        timeout_s: the longest wait for one answer; ``load_timeout_s`` for a scene load.
 
     Raises:
         SimulatorError: the interpreter cannot be started; later, on any call, when the
-            server reports an error or dies (its last stderr lines in the message).
+            server reports an error, breaks the protocol, times out or dies (its last stderr
+            lines in the message).
     """
 
     def __init__(
@@ -102,6 +132,8 @@ class BridgeBackend:
         height_m: float = 1.25,
         backend: str | None = None,
         env: dict[str, str] | None = None,
+        timeout_s: float = 60.0,
+        load_timeout_s: float = 600.0,
     ) -> None:
         command = [
             os.fspath(python), str(BRIDGE_SCRIPT), "--depth", str(depth_px), "--rgb",
@@ -109,10 +141,14 @@ class BridgeBackend:
         ]  # fmt: skip
         if backend:
             command += ["--backend", backend]
+        self.python = os.fspath(python)
+        self.timeout_s: float = float(timeout_s)
+        self.load_timeout_s: float = float(load_timeout_s)
+        self.failed = False
         try:
             self._process = subprocess.Popen(
                 command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                env=env,
+                env=child_environment(env),
             )  # fmt: skip
         except OSError as err:
             raise SimulatorError(
@@ -121,55 +157,83 @@ class BridgeBackend:
             ) from err
         self._stderr: list[str] = []
         self._lock = threading.Lock()
+        self._timed_out = False
         self._drainer = threading.Thread(target=self._drain, daemon=True)
         self._drainer.start()
-        self.python = os.fspath(python)
+
+    @property
+    def alive(self) -> bool:
+        """Usable: running and never failed."""
+        return not self.failed and self._process.poll() is None
 
     def _drain(self) -> None:
         assert self._process.stderr is not None
         for line in self._process.stderr:
             self._stderr = ([*self._stderr, line.decode("utf-8", "replace").rstrip()])[-20:]
 
-    def _died(self, call: str) -> SimulatorError:
-        code = self._process.poll()
+    def _fail(self, call: str, what: str) -> SimulatorError:
+        """Kill the bridge (it is never reused) and say why."""
+        self.failed = True
+        if self._process.poll() is None:
+            self._process.kill()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._process.wait(timeout=5)
+        self._release()  # its pipes are closed now, not whenever it is collected
         tail = " | ".join(self._stderr[-5:]) or "no output"
-        return SimulatorError(
-            f"the habitat bridge ({self.python}) died during {call}"
-            f"{'' if code is None else f' (exit status {code})'}: {tail}"
-        )
+        return SimulatorError(f"the habitat bridge ({self.python}) {what} during {call}: {tail}")
+
+    def _died(self, call: str) -> SimulatorError:
+        if self._timed_out:
+            timeout = self.load_timeout_s if call == "load_scene" else self.timeout_s
+            return self._fail(call, f"gave no answer within {timeout:g} s")
+        code = self._process.poll()
+        return self._fail(call, "died" + ("" if code is None else f" (exit status {code})"))
+
+    def _kill_for_timeout(self) -> None:
+        self._timed_out = True
+        with contextlib.suppress(OSError):
+            self._process.kill()
 
     def _call(self, call: str, *args: Any) -> tuple[Any, list[npt.NDArray[Any]]]:
+        if self.failed:
+            raise SimulatorError(f"the habitat bridge ({self.python}) failed before; not reused")
+        timeout = self.load_timeout_s if call == "load_scene" else self.timeout_s
         with self._lock:
-            stdin, stdout = self._process.stdin, self._process.stdout
-            assert stdin is not None
-            assert stdout is not None
+            watchdog = threading.Timer(timeout, self._kill_for_timeout)
+            watchdog.daemon = True
+            watchdog.start()
             try:
-                stdin.write((json.dumps({"call": call, "args": list(args)}) + "\n").encode())
-                stdin.flush()
-                line = stdout.readline()
-            except (BrokenPipeError, OSError) as err:
-                raise self._died(call) from err
-            if not line:
-                raise self._died(call)
-            try:
-                header = json.loads(line)
-            except ValueError as err:
-                raise SimulatorError(
-                    f"the habitat bridge answered {call} with {line[:120]!r}, not the protocol"
-                ) from err
-            arrays = []
-            for dtype, shape in header.get("arrays", []):
-                kind = np.dtype(dtype).newbyteorder("<")
-                size = int(np.prod(shape)) * kind.itemsize
-                data = stdout.read(size)
-                if len(data) != size:
-                    raise self._died(call)
-                arrays.append(
-                    np.frombuffer(data, dtype=kind).reshape(shape).astype(np.dtype(dtype))
-                )
+                header, arrays = self._exchange(call, args)
+            finally:
+                watchdog.cancel()
         if "error" in header:
             raise SimulatorError(f"habitat {call}: {header['error']}: {header.get('message', '')}")
         return header.get("ok"), arrays
+
+    def _exchange(self, call: str, args: Sequence[Any]) -> tuple[dict[str, Any], list[Any]]:
+        stdin, stdout = self._process.stdin, self._process.stdout
+        assert stdin is not None
+        assert stdout is not None
+        try:
+            stdin.write((json.dumps({"call": call, "args": list(args)}) + "\n").encode())
+            stdin.flush()
+            line = stdout.readline(MAX_HEADER_BYTES + 1)
+        except (BrokenPipeError, OSError) as err:
+            raise self._died(call) from err
+        if not line:
+            raise self._died(call)
+        header = _header(line)
+        if isinstance(header, str):
+            raise self._fail(call, f"broke the protocol ({header})")
+        arrays = []
+        for dtype, shape in header.get("arrays", []):
+            kind = np.dtype(dtype).newbyteorder("<")
+            size = int(np.prod(shape)) * kind.itemsize
+            data = stdout.read(size)
+            if len(data) != size:
+                raise self._died(call)
+            arrays.append(np.frombuffer(data, dtype=kind).reshape(shape).astype(np.dtype(dtype)))
+        return header, arrays
 
     def load_scene(self, scene_path: str, navmesh_path: str) -> None:
         self._call("load_scene", scene_path, navmesh_path)
@@ -194,10 +258,13 @@ class BridgeBackend:
         return float(result)
 
     def close(self) -> None:
-        """End the bridge's process and close its pipes."""
-        if self._process.poll() is None:
+        """End the bridge's process and close its pipes, within about 15 s whatever it does."""
+        if self.alive:
+            previous, self.timeout_s = self.timeout_s, min(self.timeout_s, 5.0)
             with contextlib.suppress(SimulatorError):  # a dead bridge has nothing left to close
                 self._call("close")
+            self.timeout_s = previous
+        if self._process.poll() is None:
             try:
                 self._process.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -224,6 +291,35 @@ class BridgeBackend:
                 process.kill()
                 process.wait()
             self._release()
+
+
+def _header(line: bytes) -> dict[str, Any] | str:
+    """A protocol line as its header, or what is wrong with it: not one JSON object, an array
+    of a dtype outside the whitelist, a bad shape, or more bytes than the limit."""
+    if len(line) > MAX_HEADER_BYTES or not line.endswith(b"\n"):
+        return f"a line over {MAX_HEADER_BYTES} bytes"
+    try:
+        header = json.loads(line)
+    except (ValueError, RecursionError):
+        return f"not JSON: {line[:80]!r}"
+    if not isinstance(header, dict):
+        return f"not a header object: {line[:80]!r}"
+    arrays = header.get("arrays", [])
+    if not isinstance(arrays, list):
+        return f"arrays: not a list: {arrays!r:.80}"
+    total = 0
+    for item in arrays:
+        if not (isinstance(item, list) and len(item) == 2 and item[0] in _ARRAY_DTYPES):
+            return f"an array not of an allowed dtype: {item!r:.80}"
+        shape = item[1]
+        if not isinstance(shape, list) or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+        ):
+            return f"a bad array shape: {shape!r:.80}"
+        total += int(np.prod(shape, dtype=np.float64)) * np.dtype(item[0]).itemsize
+        if total > MAX_ARRAY_BYTES:
+            return f"arrays over {MAX_ARRAY_BYTES} bytes"
+    return header
 
 
 def default_python() -> str:

@@ -19,6 +19,7 @@ import argparse
 import importlib
 import json
 import math
+import os
 import sys
 
 import numpy as np
@@ -173,6 +174,17 @@ def serve(backend, reader=None, writer=None):
             return
 
 
+def _private_protocol():
+    """The protocol's own descriptors: copies of stdin and stdout, with fd 1 then pointed at
+    stderr, so that whatever else writes to stdout (habitat-sim's renderer prints a "Renderer:"
+    banner from C when it makes its GL context; a print in a plugin) cannot shift a reply."""
+    reader = os.fdopen(os.dup(0), "rb")
+    writer = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    return reader, writer
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description="fastsmartway's habitat bridge (stdin/stdout)")
     parser.add_argument("--depth", type=int, default=256)
@@ -181,6 +193,7 @@ def main(argv=None):
     parser.add_argument("--height", type=float, default=1.25)
     parser.add_argument("--backend", default="", help="module:Class instead of habitat-sim (tests)")
     args = parser.parse_args(argv)
+    reader, writer = _private_protocol()
     kwargs = dict(depth_px=args.depth, rgb_px=args.rgb, hfov_deg=args.hfov, height_m=args.height)
     try:
         if args.backend:
@@ -190,10 +203,10 @@ def main(argv=None):
             backend = HabitatSimBackend(**kwargs)
     except Exception as err:  # reported on the first request, so the adapter sees it typed
         failure = {"error": type(err).__name__, "message": str(err)[:2000]}
-        for _line in sys.stdin.buffer:
-            _write(sys.stdout.buffer, failure)
+        for _line in reader:
+            _write(writer, failure)
         return 1
-    serve(backend)
+    serve(backend, reader, writer)
     return 0
 
 

@@ -247,37 +247,46 @@ class HabitatFactory:
 
     def __post_init__(self) -> None:
         self._local = threading.local()
+        self._made: list[HabitatBackend] = []  # every thread's, so close() ends them all
+        self._made_lock = threading.Lock()
 
     def __getstate__(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items() if k != "_local"}
+        return {
+            k: v for k, v in self.__dict__.items() if k not in ("_local", "_made", "_made_lock")
+        }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._local = threading.local()
+        self._made = []
+        self._made_lock = threading.Lock()
 
     def _backend(self) -> HabitatBackend:
         backend = getattr(self._local, "backend", None)
-        alive = backend is not None and (
-            not isinstance(backend, BridgeBackend) or backend._process.poll() is None
-        )
+        alive = backend is not None and (not isinstance(backend, BridgeBackend) or backend.alive)
         if not alive:
+            if isinstance(backend, BridgeBackend):
+                backend.close()  # a failed bridge is never reused: its pipes are released
             if self.python is not None or self.backend is not None:
                 backend = BridgeBackend(self.python or _this_python(), backend=self.backend,
                                         **self.config.sensors())  # fmt: skip
             else:
                 backend = in_process_backend(**self.config.sensors())
             self._local.backend = backend
+            with self._made_lock:
+                self._made.append(backend)
             self._local.environment = HabitatEnvironment(backend, self.scenes_dir, self.config)
         assert backend is not None
         made: HabitatBackend = backend
         return made
 
     def close(self) -> None:
-        """Close this thread's backend (a bridge's process ends)."""
-        backend = getattr(self._local, "backend", None)
-        if backend is not None:
+        """Close every backend this factory made, in any thread (a bridge's process ends)."""
+        with self._made_lock:
+            made, self._made = self._made, []
+        for backend in made:
             backend.close()
-            self._local.backend = None
+        self._local.backend = None
 
     def __call__(self) -> HabitatEnvironment:
         self._backend()

@@ -11,6 +11,7 @@ sliding along walls as habitat's navmesh does: the one behavioural difference.
 from __future__ import annotations
 
 import math
+import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,6 +27,15 @@ from ..sim import Simulator, generate_scene
 __all__ = ["SimulatorBackend"]
 
 
+_GL_BANNER = (
+    b"Renderer: llvmpipe (LLVM 15.0.6, 256 bits) by Mesa\n"
+    b"OpenGL version: 4.5 (Core Profile) Mesa 22.3.6\n"
+    b"Using optional features:\n    GL_ARB_vertex_array_object\n"
+)
+"""What habitat-sim's renderer prints to C stdout (fd 1) on context creation, unless the user
+sets MAGNUM_LOG=quiet: the stand-in prints it too, as the real thing would."""
+
+
 class SimulatorBackend:
     """The built-in simulator behind habitat's backend calls."""
 
@@ -35,6 +45,7 @@ class SimulatorBackend:
         self.depth_px, self.rgb_px = int(depth_px), int(rgb_px)
         self.hfov_deg, self.height_m = float(hfov_deg), float(height_m)
         self.sim: Simulator | None = None
+        self._banner_printed = False
 
     def _world(self) -> Simulator:
         if self.sim is None:
@@ -42,6 +53,10 @@ class SimulatorBackend:
         return self.sim
 
     def load_scene(self, scene_path: str, navmesh_path: str) -> None:
+        if not self._banner_printed:
+            # as habitat-sim does when it makes its GL context: Magnum's banner on C stdout
+            os.write(1, _GL_BANNER)
+            self._banner_printed = True
         for path in (scene_path, navmesh_path):
             if not Path(path).is_file():
                 raise FileNotFoundError(f"{path}: no such file")

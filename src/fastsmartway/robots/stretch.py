@@ -21,13 +21,18 @@ from typing import Any, Protocol
 from .._checks import non_negative
 from ..camera import View, wrap_deg
 from ..clearance import MotionGuard
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, RobotError
 from ..protocols import Command, MotionResult, Pose, Stop
 
 __all__ = ["StretchBody", "StretchRobot", "open_stretch"]
 
-PAN_LIMITS_DEG = (-231.0, 99.0)
-"""stretch_body's default head_pan range (-4.04 .. 1.73 rad); yaws beyond it turn the base."""
+PAN_LIMITS_DEG = (-226.5, 109.9)
+"""stretch_body's head_pan range on RE2 and SE3 robots (RE1: -234.0, +102.4), used when the
+head joint does not report its own (``get_soft_motion_limits()``); yaws beyond it turn the base."""
+
+DEFAULT_MOTION = {"vel_m": 0.12, "accel_m": 0.12}
+"""stretch_body's default base motion profile (``params['motion']['default']``), used when the
+base does not report its params."""
 
 
 class StretchBody(Protocol):
@@ -76,6 +81,9 @@ class StretchRobot:
         tilt_deg: the head tilt for every view (positive down: the views' pitch).
         dry_run: observe, describe and ask, but never move the base (the head still pans).
         timeout_s: the longest wait for one motion.
+        frame_rate_hz: the camera's frame rate: the guard loop checks one frame per period
+            (on a real Stretch, status is refreshed by stretch_body's background thread at
+            its own rate; ``pull_status()`` there does nothing, so the loop only waits).
         clock, sleep: time sources (tests inject fakes).
     """
 
@@ -89,6 +97,7 @@ class StretchRobot:
         tilt_deg: float = 0.0,
         dry_run: bool = False,
         timeout_s: float = 30.0,
+        frame_rate_hz: float = 15.0,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -99,6 +108,7 @@ class StretchRobot:
         self.pan_sign, self.tilt_deg = float(pan_sign), float(tilt_deg)
         self.dry_run = bool(dry_run)
         self.timeout_s = non_negative("timeout_s", timeout_s, "seconds")
+        self.frame_period_s = 1.0 / non_negative("frame_rate_hz", frame_rate_hz, "Hz")
         self.clock, self.sleep = clock, sleep
         self.log: list[str] = []
 
@@ -118,10 +128,40 @@ class StretchRobot:
         self.body.push_command()
         self.body.base.wait_until_at_setpoint(timeout=self.timeout_s)
 
-    @staticmethod
-    def _head_pan_for(yaw_deg: float) -> float | None:
+    def pan_limits_deg(self) -> tuple[float, float]:
+        """The head's pan range, from the joint's own soft motion limits (stretch_body's
+        ``get_soft_motion_limits()``, radians), else :data:`PAN_LIMITS_DEG`."""
+        joint = self.body.head.get_joint("head_pan")
+        limits = getattr(joint, "get_soft_motion_limits", None)
+        if callable(limits):
+            low, high = limits()
+            if low is not None and high is not None:
+                ends = sorted(self.pan_sign * math.degrees(float(x)) for x in (low, high))
+                return ends[0], ends[1]
+        return PAN_LIMITS_DEG
+
+    def braking_m(self) -> float:
+        """The base's braking distance at its configured speed and acceleration,
+        v^2 / (2 a), from ``base.params['motion']['default']`` (stretch_body's), else
+        :data:`DEFAULT_MOTION`."""
+        params = getattr(self.body.base, "params", None)
+        motion = DEFAULT_MOTION
+        if isinstance(params, dict) and isinstance(params.get("motion"), dict):
+            motion = params["motion"].get("default", DEFAULT_MOTION)
+        v, a = float(motion["vel_m"]), float(motion["accel_m"])
+        return v * v / (2.0 * a) if a > 0 else 0.0
+
+    def _in_contact(self) -> bool:
+        """stretch_body's guarded-contact event on either wheel (``in_guarded_event``)."""
+        base = self.body.base
+        return any(
+            bool(getattr(base, wheel, None) and getattr(base, wheel).status.get("in_guarded_event"))
+            for wheel in ("left_wheel", "right_wheel")
+        )
+
+    def _head_pan_for(self, yaw_deg: float) -> float | None:
         """The head pan (degrees) that looks along ``yaw_deg``, or None beyond the pan range."""
-        low, high = PAN_LIMITS_DEG
+        low, high = self.pan_limits_deg()
         for pan in (wrap_deg(yaw_deg), wrap_deg(yaw_deg) - 360.0):
             if low <= pan <= high:
                 return pan
@@ -173,39 +213,66 @@ class StretchRobot:
 
     def execute(self, command: Command) -> MotionResult:
         """Turn by ``rotate_by`` and wait; then ``translate_by`` with the motion guard checking
-        every camera frame, stopping the base when the corridor closes. A Stop (or a guard
-        stop) sends zero increments, which end the base's motion where it is. In a dry run
-        nothing moves and the result says so (0 turned, 0 moved)."""
+        one camera frame per frame period, stopping the base when the corridor closes within
+        its braking distance, or at once on a guarded contact (``collided``). A Stop (or a
+        guard stop) sends zero increments, which end the base's motion where it is. Every exit
+        from a rotation or translation halts the base (an exception, a timeout, an interrupt
+        included). In a dry run nothing moves and the result says so (0 turned, 0 moved).
+
+        Raises:
+            RobotError: the base did not reach its target within ``timeout_s`` (halted).
+        """
         if self.dry_run:
             self.log.append(f"dry run: would execute {command}")
             return MotionResult(0.0, 0.0)
         if isinstance(command, Stop):
             self._halt()
             return MotionResult(0.0, 0.0)
-        start = self.pose()
-        if command.turn_deg:
-            self._turn_base(command.turn_deg)
-        turned = wrap_deg(self.pose().yaw_deg - start.yaw_deg)
-        moved, stopped = 0.0, False
-        if command.forward_m > 0:
-            self._pan(0.0)
-            origin = self.pose()
-            self.body.base.translate_by(command.forward_m)
-            self.body.push_command()
-            deadline = self.clock() + self.timeout_s
-            while True:
-                now = self.pose()
-                moved = math.hypot(now.x - origin.x, now.y - origin.y)
-                if moved >= command.forward_m - 0.01 or self.clock() > deadline:
-                    break
-                decision = self.guard.check(command.forward_m, self.capture(0.0), moved)
-                if decision.stop:
-                    self._halt()
-                    stopped = True
-                    self.log.append(f"guard stop after {moved:.2f} m: {decision.limit}")
-                    moved = math.hypot(self.pose().x - origin.x, self.pose().y - origin.y)
-                    break
-        return MotionResult(turned, moved, False, stopped)
+        try:
+            start = self.pose()
+            if command.turn_deg:
+                self._turn_base(command.turn_deg)
+            turned = wrap_deg(self.pose().yaw_deg - start.yaw_deg)
+            moved, stopped, collided = 0.0, False, False
+            if command.forward_m > 0:
+                moved, stopped, collided = self._translate(command.forward_m)
+            return MotionResult(turned, moved, collided, stopped)
+        finally:
+            self._halt()  # whatever ended the motion, the base is not left commanded to move
+
+    def _translate(self, forward_m: float) -> tuple[float, bool, bool]:
+        """Drive ``forward_m`` under the guard; (moved, guard stopped, collided)."""
+        self._pan(0.0)
+        origin = self.pose()
+        braking = self.braking_m()
+        self.body.base.translate_by(forward_m)
+        self.body.push_command()
+        deadline = self.clock() + self.timeout_s
+
+        def moved() -> float:
+            now = self.pose()
+            return math.hypot(now.x - origin.x, now.y - origin.y)
+
+        while True:
+            done = moved()
+            if done >= forward_m - 0.01:
+                return done, False, False
+            if self._in_contact():
+                self.log.append(f"contact after {done:.2f} m: the base stopped at once")
+                return moved(), False, True
+            if self.clock() > deadline:
+                raise RobotError(
+                    f"the base moved {done:.2f} m of {forward_m:.2f} m in {self.timeout_s:g} s "
+                    "(odometry stalled or the base is blocked); halted"
+                )
+            decision = self.guard.check(forward_m, self.capture(0.0), done)
+            closing = decision.stop or decision.allowed_m <= braking + self.guard.stop_within_m
+            if closing and decision.allowed_m < forward_m - done:
+                self.log.append(
+                    f"guard stop after {done:.2f} m ({braking:.3f} m braking): {decision.limit}"
+                )
+                return moved(), True, False
+            self.sleep(self.frame_period_s)
 
     def _halt(self) -> None:
         self.body.base.translate_by(0.0)

@@ -24,6 +24,7 @@ from ..camera import wrap_deg
 from ..chat import Prompt
 from ..episode import habitat_to_world
 from ..errors import InvalidInputError
+from ..phases import PHASES, TAGGING, PhaseSpec, ReplyRules, phase_named
 from ..protocols import Completion, Usage
 from .episodes import clear_line, planned_points
 from .scene import FURNITURE
@@ -34,8 +35,9 @@ __all__ = ["GroundTruthTagger", "OracleMLLM", "RandomMLLM", "phase_of"]
 _PROGRESS = [{"Subgoal": "Follow the instruction to the goal", "Status": "In Progress"}]
 
 
-def phase_of(prompt: Prompt) -> tuple[str, bool, bool, int]:
-    """(phase, fpbr, disambiguation, images) of a rendered prompt, from its metadata.
+def phase_of(prompt: Prompt) -> tuple[PhaseSpec | None, ReplyRules]:
+    """The phase of a rendered prompt (None for the tagger's prompt) and the rules its reply
+    follows, from the prompt's metadata (its phase and reply keys) through the phase table.
 
     Raises:
         InvalidInputError: the prompt was not rendered by a :class:`~fastsmartway.PromptLibrary`
@@ -46,13 +48,15 @@ def phase_of(prompt: Prompt) -> tuple[str, bool, bool, int]:
             "prompt: expected a prompt rendered by PromptLibrary (with a phase), got one without"
         )
     keys = prompt.reply_keys
-    return prompt.phase, "Prediction" in keys, "Confuse" in keys, prompt.image_count
+    rules = ReplyRules(
+        max(1, prompt.image_count), fpbr="Prediction" in keys, disambiguation="Confuse" in keys
+    )
+    return (None if prompt.phase == TAGGING else PHASES[phase_named(prompt.phase)]), rules
 
 
 def _reply(
-    phase: str,
-    fpbr: bool,
-    disambiguation: bool,
+    spec: PhaseSpec,
+    rules: ReplyRules,
     *,
     thought: str,
     image: int,
@@ -61,37 +65,25 @@ def _reply(
     safe: float = 1.0,
     summary: str = "Moving toward the goal.",
 ) -> str:
-    safe = round(max(0.0, safe), 2)
-    if phase == "initial":
-        return json.dumps(
-            {
-                "Thought": thought,
-                "Selected Image": image,
-                "Safe Distance": safe,
-                "Trajectory Summary": summary,
-                "Instruction Progress": _PROGRESS,
-            }
-        )
+    """A valid reply of ``spec``'s phase: every key the phase asks for, from one table of
+    values."""
     history = {"Trajectory Summary": summary, "Instruction Progress": _PROGRESS}
-    if phase == "disambiguation":
-        return json.dumps(
-            {
-                "Thought": thought,
-                "Selected Image": image,
-                "Safe Distance": safe,
-                "Updated History": history,
-            }
-        )
-    reply: dict[str, Any] = {"Thought": thought}
-    if fpbr:
-        reply["Prediction"] = "The way toward the goal continues ahead."
-    reply.update(
-        {"Selected Image": image, "Action Option": option, "Degree": degree, "Safe Distance": safe}
-    )
-    if disambiguation:
-        reply["Confuse"] = False
-    reply["Updated History"] = history
-    return json.dumps(reply)
+    values: dict[str, Any] = {
+        "Thought": thought,
+        "Prediction": "The way toward the goal continues ahead.",
+        "Selected Image": image,
+        "Action Option": option,
+        "Degree": degree,
+        "Safe Distance": round(max(0.0, safe), 2),
+        "Confuse": False,
+        "Updated History": history,
+        **history,
+    }
+    return json.dumps({key: values[key] for key in spec.reply_keys(rules)})
+
+
+def _tags(images: int) -> str:
+    return json.dumps({f"Image {i}": [] for i in range(1, images + 1)})
 
 
 class RandomMLLM:
@@ -103,15 +95,13 @@ class RandomMLLM:
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
     ) -> Completion:
-        phase, fpbr, disambiguation, images = phase_of(prompt)
+        spec, rules = phase_of(prompt)
         rng = self.rng
-        if phase == "tagging":
-            return Completion(
-                json.dumps({f"Image {i}": [] for i in range(1, images + 1)}), "random"
-            )
+        if spec is None:
+            return Completion(_tags(rules.n_images), "random")
         option = rng.choice("ABCDE")
         text = _reply(
-            phase, fpbr, disambiguation, thought="A random choice.", image=rng.randint(1, max(1, images)),
+            spec, rules, thought="A random choice.", image=rng.randint(1, rules.n_images),
             option=option, degree=rng.randint(15, 90) if option in "BC" else None, safe=rng.uniform(0.5, 3.0),
         )  # fmt: skip
         return Completion(text, "random", Usage(0, 0, 0))
@@ -170,47 +160,25 @@ class OracleMLLM:
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
     ) -> Completion:
-        phase, fpbr, disambiguation, images = phase_of(prompt)
-        if phase == "tagging":
-            return Completion(
-                json.dumps({f"Image {i}": [] for i in range(1, images + 1)}), "oracle"
-            )
+        spec, rules = phase_of(prompt)
+        if spec is None:
+            return Completion(_tags(rules.n_images), "oracle")
         turn, ahead, remaining = self._aim()
         thought = f"The goal is {remaining:.1f} m away along the shortest path; it lies {turn:+.0f} degrees from my heading."
-        if phase in ("initial", "disambiguation"):
-            yaws = self.panorama_yaws_deg[:images]
+        if spec.panorama:
+            yaws = self.panorama_yaws_deg[: rules.n_images]
             image = 1 + min(range(len(yaws)), key=lambda i: abs(wrap_deg(yaws[i] - turn)))
-            text = _reply(
-                phase, fpbr, disambiguation, thought=thought, image=image, safe=min(ahead, 2.5)
-            )
-            return Completion(text, "oracle", Usage(0, 0, 0))
-        if remaining < self.stop_within_m:
-            text = _reply(
-                phase,
-                fpbr,
-                disambiguation,
-                thought=thought + " I have arrived.",
-                image=2,
-                option="E",
-                safe=0.0,
-            )
+            text = _reply(spec, rules, thought=thought, image=image, safe=min(ahead, 2.5))
+        elif remaining < self.stop_within_m:
+            text = _reply(spec, rules, thought=thought + " I have arrived.", image=2,
+                          option="E", safe=0.0)  # fmt: skip
         elif abs(turn) < 8.0:
-            text = _reply(
-                phase,
-                fpbr,
-                disambiguation,
-                thought=thought,
-                image=2,
-                option="A",
-                safe=min(ahead, 2.5),
-            )
+            text = _reply(spec, rules, thought=thought, image=2, option="A", safe=min(ahead, 2.5))
         elif abs(turn) > 172.0:
-            text = _reply(
-                phase, fpbr, disambiguation, thought=thought, image=2, option="D", safe=0.0
-            )
+            text = _reply(spec, rules, thought=thought, image=2, option="D", safe=0.0)
         else:
             option, image = ("B", 1) if turn > 0 else ("C", 3)
-            text = _reply(phase, fpbr, disambiguation, thought=thought, image=image, option=option,
+            text = _reply(spec, rules, thought=thought, image=image, option=option,
                           degree=max(1, min(180, round(abs(turn)))), safe=min(ahead, 2.5))  # fmt: skip
         return Completion(text, "oracle", Usage(0, 0, 0))
 

@@ -1,0 +1,115 @@
+"""The habitat bridge against unkind children: a GL banner on stdout, secrets in the
+environment, arrays of a refused dtype, a child that hangs or dies; headers checked."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from fastsmartway import SimulatorError
+from fastsmartway.habitat import BridgeBackend, HabitatFactory
+from fastsmartway.habitat.backend import MAX_ARRAY_BYTES, _header, child_environment
+from test_habitat import STANDIN, r2r_episodes, scenes  # noqa: F401  (the fixture)
+
+TESTS = str(Path(__file__).resolve().parent)
+
+
+def bridge(kind: str, **kwargs) -> BridgeBackend:
+    env = {**os.environ, "PYTHONPATH": TESTS, "OPENAI_API_KEY": "sk-secret-key-123"}
+    return BridgeBackend(sys.executable, backend=f"bridge_standins:{kind}", env=env, **kwargs)
+
+
+def test_a_banner_on_the_childs_stdout_does_not_shift_any_reply(scenes):  # noqa: F811
+    """The stand-in prints habitat-sim's GL banner to fd 1 when it loads its first scene (as
+    habitat-sim does): every later answer is still the answer to its own call."""
+    from fastsmartway.habitat import HabitatEnvironment
+
+    episode = r2r_episodes((5,))[0]
+    b = BridgeBackend(sys.executable, backend=STANDIN)
+    try:
+        env = HabitatEnvironment(b, scenes)
+        env.reset(episode)  # load_scene: the banner is printed here
+        state = b.get_agent_state()
+        assert state[0] == pytest.approx(list(episode.start_position), abs=1e-6)
+        assert b.geodesic_distance(episode.start_position, episode.start_position) == 0.0
+        far = b.geodesic_distance(episode.start_position, episode.goal_position)
+        assert far == pytest.approx(env.geodesic_distance(episode.start_position,
+                                                          episode.goal_position))  # fmt: skip
+    finally:
+        b.close()
+
+
+def test_the_child_gets_no_secrets():
+    """OPENAI_API_KEY (and any *KEY*, *TOKEN*, *SECRET*, *PASSWORD*) stays with the parent."""
+    b = bridge("EnvironmentReporting")
+    try:
+        assert b.geodesic_distance([0, 0, 0], [1, 0, 0]) == 0.0
+    finally:
+        b.close()
+    kept = child_environment({"PATH": "/bin", "OPENAI_API_KEY": "k", "HF_TOKEN": "t",
+                              "MY_PASSWORD": "p", "AZURE_OPENAI_ENDPOINT": "e"})  # fmt: skip
+    assert kept == {"PATH": "/bin"}
+
+
+def test_a_refused_dtype_fails_the_bridge_and_it_is_never_reused():
+    """An array of dtype object: a SimulatorError naming the protocol, the child killed, and
+    every later call refused (a failed bridge is never reused)."""
+    b = bridge("ObjectArrays")
+    try:
+        with pytest.raises(SimulatorError, match=r"broke the protocol .*allowed dtype"):
+            b.render([0.0])
+        assert not b.alive
+        with pytest.raises(SimulatorError, match="failed before; not reused"):
+            b.geodesic_distance([0, 0, 0], [1, 0, 0])
+    finally:
+        b.close()
+
+
+def test_a_hung_child_times_out_and_close_is_bounded():
+    """No answer within timeout_s: SimulatorError saying so; close() returns promptly."""
+    b = bridge("Silent", timeout_s=1.0)
+    start = time.monotonic()
+    with pytest.raises(SimulatorError, match="gave no answer within 1 s"):
+        b.get_agent_state()
+    assert time.monotonic() - start < 10
+    start = time.monotonic()
+    b.close()
+    assert time.monotonic() - start < 15
+
+
+def test_the_factory_replaces_a_failed_bridge(scenes):  # noqa: F811
+    """A bridge that failed is replaced for the next episode (it used to be reused, every row
+    after it an error)."""
+    factory = HabitatFactory(str(scenes), python=sys.executable, backend=STANDIN)
+    env = factory()
+    first = env.backend
+    first._fail("test", "was made to fail")
+    again = factory()
+    assert again.backend is not first
+    assert again.backend.alive
+    factory.close()
+
+
+@pytest.mark.parametrize(
+    ("line", "problem"),
+    [
+        (b'{"ok": 1, "arrays": [["float32", [100000, 100000, 100000]]]}\n', "bytes"),
+        (b'{"ok": 1, "arrays": [["float32", [-1]]]}\n', "shape"),
+        (b'{"ok": 1, "arrays": [["object", [1]]]}\n', "dtype"),
+        (b"5\n", "header object"),
+        (b"x" * 70000 + b"\n", "line over"),
+        (b'{"ok": 1', "line over"),  # no newline: cut off
+        (b"not json\n", "not JSON"),
+    ],
+)
+def test_headers_are_validated_before_anything_is_read(line, problem):
+    """A header claiming 100 GB, a negative shape, a refused dtype, a number, a huge line:
+    each is named, nothing is allocated or waited for."""
+    result = _header(line)
+    assert isinstance(result, str)
+    assert problem in result
+    assert MAX_ARRAY_BYTES < 4e15
