@@ -84,3 +84,76 @@ def test_reset_during_a_step_is_refused():
     worker.join()
     assert len(nav.records) == 1
     assert nav.records[0].phase == "initial"
+
+
+def test_files_that_declare_absurd_sizes_are_refused_before_allocating(tmp_path):
+    """A 200-byte .npy whose header claims 80 GB, a PNG declaring 400 Mpx: one line each,
+    nothing allocated (numpy tried to allocate; Pillow raised a traceback)."""
+    import struct
+    import zlib
+
+    header = "{'descr': '<f4', 'fortran_order': False, 'shape': (100000, 200000), }"
+    header += " " * (118 - len(header)) + "\n"
+    npy = tmp_path / "huge.npy"
+    npy.write_bytes(b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode()
+                    + b"\0" * 64)  # fmt: skip
+    done = cli("describe", str(npy))
+    assert done.returncode == 2
+    assert "header declares shape (100000, 200000)" in done.stderr
+
+    def chunk(kind, data):
+        body = kind + data
+        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body))
+
+    ihdr = struct.pack(">IIBBBBB", 20000, 20000, 16, 0, 0, 0, 0)
+    png = tmp_path / "huge.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b""))
+    done = cli("describe", str(png), "--depth-scale", "0.001")
+    assert done.returncode == 2
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in done.stderr
+
+
+def test_sse_data_over_several_lines_is_one_event_and_huge_usage_is_unknown():
+    """The SSE standard joins consecutive data lines of one event with newlines (it was
+    rejected); a usage count of 1e999 is untrusted usage, not an OverflowError."""
+    from fastsmartway.wire import SSEDecoder, usage_of, usage_problem
+
+    decoder = SSEDecoder()
+    assert decoder.line('data: {"choices": [{"delta":') is None
+    assert decoder.line('data: {"content": "hi"}}]}') is None
+    assert decoder.line(": a comment") is None
+    assert decoder.line("") == '{"choices": [{"delta":\n{"content": "hi"}}]}'
+    assert decoder.end() is None
+    huge = {"prompt_tokens": 1e999, "completion_tokens": 5}
+    assert usage_of(huge) is None
+    assert "not a token count" in usage_problem(huge)
+    assert usage_of({"prompt_tokens": 10, "completion_tokens": 5}) is not None
+
+
+def test_url_credentials_become_an_auth_header_and_are_never_shown(caplog):
+    """user:password@ in base_url: sent as HTTP Basic auth; the password is in no repr, no
+    error and no log line (httpx's request line included)."""
+    import base64
+    import logging
+
+    from fake_server import FakeServer, completion
+    from fastsmartway import OpenAIChat, Prompt, RetriesExhaustedError, RetryPolicy, TextPart
+    from fastsmartway.chat import Message
+
+    caplog.set_level(logging.DEBUG)
+    prompt = Prompt((Message("user", (TextPart("hi"),)),))
+    with FakeServer() as server:
+        server.script = [("json", 500, {"error": {"message": "down"}}, {}),
+                         ("json", 200, completion(replies.initial(1)), {})]  # fmt: skip
+        url = server.url.replace("http://", "http://alice:pa55word-xyz@")
+        with OpenAIChat("m", base_url=url, retry=RetryPolicy(max_retries=0)) as chat:
+            assert "pa55word" not in repr(chat)
+            assert "alice" not in chat.base_url
+            with pytest.raises(RetriesExhaustedError) as failed:
+                chat.complete(prompt)
+            chat.complete(prompt)
+        header = server.requests[-1]["headers"]["Authorization"]
+    assert header == "Basic " + base64.b64encode(b"alice:pa55word-xyz").decode()
+    assert "pa55word" not in str(failed.value)
+    assert "pa55word" not in caplog.text

@@ -40,8 +40,9 @@ def _agent_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--profile",
         choices=("safe", "paper"),
-        default="safe",
-        help="motion profile: safe (clamped, the default) or paper (as answered; simulators only)",
+        default=None,
+        help="motion profile: safe (clamped; the default) or paper (as answered; simulators "
+        "only; the default of --dataset r2r-ce, which reproduces the paper)",
     )
     parser.add_argument(
         "--reply",
@@ -291,7 +292,9 @@ def _config(args: argparse.Namespace) -> Any:
         fpbr=not args.no_fpbr,
         disambiguation=not args.no_disambiguation,
         max_steps=args.max_steps,
-        motion_profile=args.profile,
+        # a reproduction of the paper's Table II runs its motion as answered (docs/evaluation.md)
+        motion_profile=args.profile
+        or ("paper" if getattr(args, "dataset", None) == "r2r-ce" else "safe"),
         reply_profile=args.reply,
     )
 
@@ -736,6 +739,36 @@ def _out_folder(value: str) -> Path:
 MAX_DEPTH_FILE_BYTES = 256 * 1024 * 1024
 
 
+MAX_DEPTH_PIXELS = 64 * 1024 * 1024
+"""The most pixels a depth image given to ``describe`` may declare (checked before decoding)."""
+
+
+def _check_npy_header(file: Path) -> None:
+    """Refuse an .npy whose header declares more than the file holds (or an absurd size),
+    before numpy allocates anything."""
+    import numpy as np
+
+    try:
+        with file.open("rb") as handle:
+            version = np.lib.format.read_magic(handle)
+            read = {
+                (1, 0): np.lib.format.read_array_header_1_0,
+                (2, 0): np.lib.format.read_array_header_2_0,
+            }.get(version)
+            if read is None:
+                return  # a newer format: numpy's own reader checks it
+            shape, _, dtype = read(handle)
+            offset = handle.tell()
+    except (ValueError, OSError, EOFError, SyntaxError):
+        return  # not an .npy header at all (an .npz, garbage): numpy's reader says which
+    declared = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    if declared > file.stat().st_size - offset or declared > MAX_DEPTH_FILE_BYTES:
+        raise CommandError(
+            f"{file}: not a readable .npy array: its header declares shape {shape} "
+            f"({declared} bytes) but the file holds {file.stat().st_size - offset}"
+        )
+
+
 def _load_depth(path: str, scale: float | None) -> Any:
     import numpy as np
 
@@ -748,6 +781,7 @@ def _load_depth(path: str, scale: float | None) -> Any:
         raise CommandError(f"{path}: over {MAX_DEPTH_FILE_BYTES} bytes; not a depth image")
     suffix = file.suffix.lower()
     if suffix == ".npy":
+        _check_npy_header(file)
         try:
             array = np.load(file, allow_pickle=False)
         except (ValueError, OSError, EOFError) as err:
@@ -759,10 +793,15 @@ def _load_depth(path: str, scale: float | None) -> Any:
         from PIL import Image, UnidentifiedImageError
 
         try:
-            with Image.open(file) as image:
+            with Image.open(file) as image:  # reads the header only
+                if image.width * image.height > MAX_DEPTH_PIXELS:
+                    raise CommandError(
+                        f"{path}: declares {image.width} x {image.height} pixels, over "
+                        f"{MAX_DEPTH_PIXELS}; not a depth image"
+                    )
                 mode = image.mode
                 array = np.array(image)
-        except (UnidentifiedImageError, OSError, ValueError) as err:
+        except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as err:
             raise CommandError(f"{path}: not a readable PNG ({err})") from err
         if array.dtype != np.uint16 and mode not in ("I;16", "I"):
             raise CommandError(f"{path}: expected a 16-bit depth PNG, got mode {mode}")

@@ -9,6 +9,7 @@ server's body that reaches an exception is redacted.
 
 from __future__ import annotations
 
+import base64
 import logging
 import os
 import random
@@ -162,6 +163,22 @@ class _SSEStream:
             self._manager.__exit__(None, None, None)
 
 
+def _without_credentials(url: str) -> tuple[str, str | None, str | None]:
+    """``url`` without ``user:password@``, and the user and password it carried."""
+    from urllib.parse import unquote, urlsplit, urlunsplit
+
+    if not isinstance(url, str) or "@" not in url:
+        return url, None, None
+    parts = urlsplit(url)
+    if parts.username is None:
+        return url, None, None
+    host = parts.hostname or ""
+    netloc = host + (f":{parts.port}" if parts.port else "")
+    user = unquote(parts.username)
+    password = None if parts.password is None else unquote(parts.password)
+    return urlunsplit(parts._replace(netloc=netloc)), user, password
+
+
 class _DeadlineError(Exception):
     """Internal: the request's total deadline passed while reading the response."""
 
@@ -295,11 +312,17 @@ class OpenAIChat:
         _checks.integer("max_response_bytes", max_response_bytes, 1024)
         if retry is not None and not isinstance(retry, RetryPolicy):
             raise InvalidInputError(f"retry: expected a RetryPolicy, got {type(retry).__name__}")
+        base_url, user, password = _without_credentials(base_url)
         self.base_url = base_url.rstrip("/")
         self.api_version = api_version
         self.retry = RetryPolicy() if retry is None else retry
         self._key = _Secret(api_key)
-        self._redactor = Redactor(api_key or None)
+        # user:password@ in the URL: sent as HTTP Basic auth, never kept in the URL (so it is in
+        # no repr, message, trace or log line, httpx's own request line included)
+        self._basic = _Secret(
+            None if user is None else base64.b64encode(f"{user}:{password or ''}".encode()).decode()
+        )
+        self._redactor = Redactor(api_key or None, tuple(x for x in (password, user) if x))
         self._timeout = httpx.Timeout(min(read_timeout_s, timeout_s), connect=connect_timeout_s)
         self.timeout_s = float(timeout_s)
         self.max_response_bytes = max_response_bytes
@@ -421,6 +444,9 @@ class OpenAIChat:
 
     def _headers(self) -> dict[str, str]:
         headers = {"Content-Type": "application/json"}
+        basic = self._basic.reveal()
+        if basic:
+            headers["Authorization"] = f"Basic {basic}"
         key = self._key.reveal()
         if key:
             if self.azure:

@@ -68,13 +68,17 @@ class Redactor:
     """
 
     secret: str | None = field(default=None, repr=False)
+    others: tuple[str, ...] = field(default=(), repr=False)
 
     def __reduce__(self) -> Any:
         raise TypeError("a redactor holds an API key and cannot be pickled")
 
     def __call__(self, text: str) -> str:
         """``text`` with the secret replaced (exact match only: a reply's own text)."""
-        return text.replace(self.secret, "[redacted]") if self.secret else text
+        for secret in (self.secret, *self.others):
+            if secret:
+                text = text.replace(secret, "[redacted]")
+        return text
 
     def excerpt(self, text: str, limit: int = 300) -> str:
         """One redacted line of at most ``limit`` characters, for an error message."""

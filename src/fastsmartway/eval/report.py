@@ -87,6 +87,38 @@ def _cost(rows: Sequence[EpisodeRow]) -> dict[str, float | None]:
     }
 
 
+_BOTH_RULES = ("vlnce", "opennav")
+"""The two rules every report gives SR, SPL and SDTW under: VLN-CE's (stop required, NE < 3 m)
+and Open-Nav's (no stop needed, NE <= 3 m), which the paper says it follows."""
+
+
+def _other_rules(ok: Sequence[EpisodeRow], scoring: Scoring) -> dict[str, dict[str, float]]:
+    """SR, SPL and SDTW of the same rows under each rule of :data:`_BOTH_RULES`, recomputed
+    from the rows' NE, stop, TL, start-goal distance and nDTW (means over all runs' rows)."""
+    from .metrics import PROTOCOLS, success
+
+    out: dict[str, dict[str, float]] = {}
+    for name in _BOTH_RULES:
+        rule = PROTOCOLS[name]
+        sr, spls, sdtws = [], [], []
+        for r in ok:
+            assert r.navigation_error is not None
+            assert r.path_length is not None
+            value = success(r.navigation_error, r.stop_called, success_distance=rule.success_distance,
+                            require_stop=rule.require_stop, inclusive=rule.inclusive)  # fmt: skip
+            sr.append(value)
+            d0 = r.start_goal_distance
+            if d0 is not None and math.isfinite(d0) and max(d0, r.path_length) > 0:
+                spls.append(value * d0 / max(d0, r.path_length))
+            else:
+                spls.append(value)
+            sdtws.append(value * (r.ndtw or 0.0))
+        if ok:
+            out[name] = {"success": statistics.fmean(sr), "spl": statistics.fmean(spls),
+                         "sdtw": statistics.fmean(sdtws)}  # fmt: skip
+    return out
+
+
 class Report(BaseModel):
     """Per-episode rows and their aggregate.
 
@@ -121,6 +153,7 @@ class Report(BaseModel):
     resumed: int = 0
     retried: int = 0
     usage_unknown_steps: int = 0
+    other_rules: dict[str, dict[str, float]] = Field(default_factory=dict)
 
     @property
     def headline(self) -> dict[str, dict[str, float]]:
@@ -175,6 +208,7 @@ class Report(BaseModel):
             resumed=resumed,
             retried=retried,
             usage_unknown_steps=sum(r.usage_unknown_steps for r in rows),
+            other_rules=_other_rules(ok, scoring),
             latency_s=_latency(ok),
             tokens=_tokens(rows),
         )
@@ -201,6 +235,21 @@ class Report(BaseModel):
         )
         if self.stopped:
             lines.append(f"Stopped early: {self.stopped}.")
+        if self.runs < 4:
+            lines.append(
+                f"Averaged over {self.runs} run(s): the paper reports the mean of four runs "
+                "(--runs 4)."
+            )
+        if self.other_rules:
+            cells = "; ".join(
+                f"{name}: SR {v['success'] * 100:.2f}, SPL {v['spl'] * 100:.2f}, "
+                f"SDTW {v['sdtw'] * 100:.2f}"
+                for name, v in self.other_rules.items()
+            )
+            lines.append(
+                f"Under both rules the paper may follow, from the same rows ({cells}); the "
+                f"headline rule is {self.protocol or 'custom'}."
+            )
         return lines
 
     def _metrics_table(self) -> list[str]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import json
+import logging
 import math
 import os
 import traceback
@@ -34,6 +35,8 @@ from .report import Report
 from .results import EpisodeRow, ResultsFile
 from .schedule import Budget, check_picklable, run_jobs
 from .scoring import Scoring, score_path
+
+log = logging.getLogger("fastsmartway.eval")
 
 __all__ = ["Environment", "EpisodeRow", "Report", "Scoring", "evaluate", "run_episode"]
 
@@ -252,9 +255,13 @@ def _checked(
     episodes: Iterable[Episode],
     runs: int,
     max_cost_usd: float | None,
-    model: Any = None,
+    settings: dict[str, Any],
     prices: Mapping[str, Price] | None = None,
 ) -> list[Episode]:
+    model = settings.get("model")
+    if (settings.get("config") or {}).get("motion_profile") == "safe":
+        log.warning("this evaluation runs under the safe motion profile: clamped motion is not "
+                    "the paper's (motion_profile='paper' reproduces it; docs/evaluation.md)")  # fmt: skip
     if max_cost_usd is not None and isinstance(model, str) and price_for(model, prices) is None:
         raise InvalidInputError(
             f"max_cost_usd: the model {model!r} (settings) has no price, so the cap could not "
@@ -389,7 +396,7 @@ def evaluate(
             process pool cannot pickle).
         DatasetError: the results file has other settings, a bad row, or is in use.
     """
-    todo = _checked(episodes, runs, max_cost_usd, (settings or {}).get("model"), prices)
+    todo = _checked(episodes, runs, max_cost_usd, settings or {}, prices)
     scoring = Scoring.make(**rule) if scoring is None else scoring
     plan = _Plan.make(todo, runs, scoring, settings)
     results = None if results_path is None else ResultsFile(results_path)
