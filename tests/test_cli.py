@@ -158,6 +158,11 @@ def test_every_command_has_help(command):
     assert "usage:" in done.stdout
 
 
+# compiling is what these tests check: their child runs with the JIT on even when the suite
+# runs with NUMBA_DISABLE_JIT=1 (nox -s tests_nojit)
+JIT_ON = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
+
+
 def test_warmup_compiles_the_kernels_a_run_needs():
     """warmup: exit 0 and one line; afterwards the describer, DTW and simulator kernels have code."""
     done = run("warmup")
@@ -173,7 +178,7 @@ def test_warmup_compiles_the_kernels_a_run_needs():
         " bool(sim_kernels.render.signatures))\n"
     )
     check = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=JIT_ON
     )
     assert check.stdout.split() == ["True", "True", "True"], check.stderr
 
@@ -192,7 +197,7 @@ def test_warmup_without_the_simulator_compiles_every_robot_kernel():
         "print(bool(sim_kernels.render.signatures))\n"
     )
     check = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=JIT_ON
     )
     assert check.stdout.split() == ["all", "False"], check.stderr
 

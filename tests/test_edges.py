@@ -3,6 +3,7 @@ output closed early, a reset during a step."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import threading
@@ -157,3 +158,58 @@ def test_url_credentials_become_an_auth_header_and_are_never_shown(caplog):
     assert header == "Basic " + base64.b64encode(b"alice:pa55word-xyz").decode()
     assert "pa55word" not in str(failed.value)
     assert "pa55word" not in caplog.text
+
+
+def test_early_action_records_what_was_executed_not_a_later_object():
+    """A reply with a malformed draft object and a valid final one: the motion started on the
+    draft's action keys; the record keeps that executed action and says the whole reply
+    differs (it recorded "E" while the robot drove 2 m)."""
+    import json
+
+    from fastsmartway import Move
+    from fastsmartway.testing import make_view
+    from test_streaming import StreamingFake
+
+    draft = json.loads(replies.step("A", 2, 2.0))
+    draft_text = json.dumps(draft)[:-1] + ", }"  # a trailing comma: not JSON, braces balanced
+    text = draft_text + "\nCorrection:\n" + replies.step("E", 2, 0.0)
+    robot = RecordingRobot()
+    sensor = FixedSensor([make_view(y, 6.0) for y in (30.0, 0.0, -30.0)])
+    nav = Navigator(StreamingFake([replies.initial(1, 0.5), text]), sensor, robot)
+    nav.reset("Walk to the kitchen.")
+    nav.step()
+    record = nav.step()
+    assert isinstance(robot.commands[-1], Move)
+    assert robot.commands[-1].forward_m > 0
+    assert record.decision.action_option == "A"  # what the robot did
+    assert any("the record keeps the executed action" in n for n in record.notes)
+    assert any("Action Option ('A' executed, 'E' in the reply)" in n for n in record.notes)
+
+
+def test_a_robot_fault_during_early_motion_ends_the_stream_at_once():
+    """The motion started on the action keys fails: the rest of the stream is abandoned at the
+    next delta (it was read to the end, seconds later), the episode ends, Stop is sent."""
+    from fastsmartway import Move
+    from fastsmartway.testing import make_view
+    from test_streaming import StreamingFake
+
+    class FailingRobot(RecordingRobot):
+        def execute(self, command):
+            if isinstance(command, Move) and command.forward_m > 0:
+                raise OSError("the base's motor driver faulted")
+            return super().execute(command)
+
+    long_reply = json.loads(replies.step("A", 2, 1.0))
+    long_reply["Updated History"]["Trajectory Summary"] = "walking " * 400
+    fake = StreamingFake([replies.initial(1, 0.0), json.dumps(long_reply)], delay_s=0.002)
+    robot = FailingRobot()
+    sensor = FixedSensor([make_view(y, 6.0) for y in (30.0, 0.0, -30.0)])
+    nav = Navigator(fake, sensor, robot)
+    nav.reset("Walk.")
+    nav.step()
+    start = time.perf_counter()
+    record = nav.step()
+    chunks = len(json.dumps(long_reply)) / 8
+    assert time.perf_counter() - start < chunks * 0.002 * 0.8  # not read to the end
+    assert "robot error" in (record.done_reason or "")
+    assert any("StreamCancelledError" in "; ".join(p) for p in record.problems)

@@ -19,11 +19,23 @@ from .protocols import MLLM, Completion, Usage
 from .reader import ReplyReader
 from .records import StreamTimings, sum_usage
 
-__all__ = ["Answer", "Streamed", "ask", "complete_within", "error_text", "stream_reply"]
+__all__ = [
+    "Answer",
+    "StreamCancelledError",
+    "Streamed",
+    "ask",
+    "complete_within",
+    "error_text",
+    "stream_reply",
+]
 
 Clock = Callable[[], float]
 Parse = Callable[[str], Decision]
 Reask = Callable[[Prompt, str, DecisionParseError], Prompt]
+
+
+class StreamCancelledError(Exception):
+    """The rest of a streamed reply was abandoned because the motion it started failed."""
 
 
 def error_text(err: BaseException) -> str:
@@ -174,12 +186,14 @@ def stream_reply(
     reader: ReplyReader,
     clock: Clock,
     on_action: Callable[[Decision], None],
+    cancel: threading.Event | None = None,
 ) -> Streamed:
     """Stream the reply into ``reader``; call ``on_action`` once, as soon as the action keys
     are whole and valid (``docs/latency.md``), and read the rest while it acts.
 
     Action keys that do not make a valid decision are not acted on: the whole reply is then
-    judged as usual. An exception of ``on_action`` ends the stream and is raised.
+    judged as usual. An exception of ``on_action`` ends the stream and is raised; ``cancel``
+    set (the motion failed) ends it at the next delta, closed, as a stream error.
     """
     first_token: float | None = None
     action_at: float | None = None
@@ -192,6 +206,8 @@ def stream_reply(
     try:
         stream = mllm.stream(prompt, response_schema=schema)
         for delta in stream:
+            if cancel is not None and cancel.is_set():
+                raise StreamCancelledError("the motion started on the action keys failed")
             if first_token is None:
                 first_token = clock() - start
             reader.feed(delta if isinstance(delta, str) else "")

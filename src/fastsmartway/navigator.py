@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
+import json
 import os
 import threading
 import time
@@ -34,7 +35,7 @@ from .describe import (
     scan_views,
 )
 from .errors import FastSmartWayError, InvalidInputError, NavigationError
-from .phases import PHASES, Decision, PhaseSpec, ReplyRules
+from .phases import PHASES, Decision, PhaseSpec, ReplyRules, spec_of
 from .protocols import (
     MLLM,
     MotionResult,
@@ -53,6 +54,29 @@ from .records import EpisodeResult, StageTimings, StepRecord, TraceWriter
 from .render import Observation, PromptLibrary
 
 __all__ = ["Navigator"]
+
+
+def _executed(executed: Decision, final: Decision, notes: list[str]) -> Decision:
+    """The decision to record for an early-acted step: the whole reply's, unless its action
+    differs from the one executed, which is then recorded (with the whole reply's history)
+    and the difference noted; never a decision that was not executed as if it were."""
+    spec = spec_of(final)
+    keys = spec.action_keys(ReplyRules(1000))
+    was, now = executed.to_json_dict(), final.to_json_dict()
+    changed = [k for k in keys if k in was and was.get(k) != now.get(k)]
+    if not changed:
+        return final
+    notes.append(
+        "executed the action keys as they first arrived, but the whole reply differs in "
+        + ", ".join(f"{k} ({was.get(k)!r} executed, {now.get(k)!r} in the reply)" for k in changed)
+        + ": the record keeps the executed action"
+    )
+    history = {k: now[k] for k in spec.history_keys}
+    merged = {**was, **history}
+    return type(final).model_validate_json(json.dumps(merged), by_alias=True,
+                                           context={"n_images": 1000, "lean": True,
+                                                    "fpbr": "Prediction" in merged,
+                                                    "disambiguation": "Confuse" in merged})  # fmt: skip
 
 
 def _same_yaw(a: float, b: float) -> bool:
@@ -511,27 +535,37 @@ class Navigator:
             disambiguation=rules.disambiguation, n_images=rules.n_images, lean=rules.lean,
         )  # fmt: skip
         motion: concurrent.futures.Future[_Acted] = concurrent.futures.Future()
-        early: list[Transition] = []
+        early: list[tuple[Decision, Transition]] = []
+        failed = threading.Event()  # a fault of the early motion ends the stream at once
 
         def on_action(decision: Decision) -> None:
             step = agent.transition(state, seen.description, decision, self.config, clamp_scan)
-            early.append(step)
+            early.append((decision, step))
             threading.Thread(
-                target=self._act_into, args=(step.command, motion), name="fastsmartway-motion",
-                daemon=True,
+                target=self._act_into, args=(step.command, motion, failed),
+                name="fastsmartway-motion", daemon=True,
             ).start()  # fmt: skip
 
         streamed = stream_reply(self.mllm, prompt, None if schema is None else schema,
-                                reader, self.clock, on_action)  # fmt: skip
+                                reader, self.clock, on_action, failed)  # fmt: skip
         if not early:
             return None, streamed
-        return self._settle(early[0], motion.result(), streamed, reader, state), streamed
+        decision, step = early[0]
+        return self._settle(decision, step, motion.result(), streamed, reader, state), streamed
 
     def _settle(
-        self, step: Transition, acted: _Acted, streamed: Streamed, reader: ReplyReader, state: State
+        self,
+        executed: Decision,
+        step: Transition,
+        acted: _Acted,
+        streamed: Streamed,
+        reader: ReplyReader,
+        state: State,
     ) -> _Decided:
         """The early-acted step once the reply has ended: the whole reply's history carried, or
-        the previous history when the remainder is unusable (the motion stands)."""
+        the previous history when the remainder is unusable (the motion stands). The record
+        keeps the action that was executed; when the whole reply says otherwise (a draft
+        object before the final one), a note says so."""
         from .errors import DecisionParseError
 
         notes = [*step.notes, *acted.notes]
@@ -543,8 +577,9 @@ class Navigator:
         try:
             if streamed.error is not None:
                 raise streamed.error
-            outcome = reader.finish()
-            history = agent.settled_history(state, outcome, self.config)
+            final = reader.finish()
+            history = agent.settled_history(state, final, self.config)
+            outcome = _executed(executed, final, notes)
         except Exception as err:
             problem = (
                 tuple(err.problems) if isinstance(err, DecisionParseError) else (error_text(err),)
@@ -566,11 +601,18 @@ class Navigator:
         settled = dataclasses.replace(step.state, history=history)
         return _Decided(answer, dataclasses.replace(step, state=settled), acted, tuple(notes))
 
-    def _act_into(self, command: Any, future: concurrent.futures.Future[_Acted]) -> None:
+    def _act_into(
+        self, command: Any, future: concurrent.futures.Future[_Acted], failed: threading.Event
+    ) -> None:
         try:
-            future.set_result(self._act(command))
+            acted = self._act(command)
         except BaseException as err:  # handed to the step's thread, which records it
+            failed.set()
             future.set_exception(err)
+            return
+        if acted.error is not None:
+            failed.set()  # the robot failed: the stream is abandoned at once
+        future.set_result(acted)
 
     def _act(self, command: Move | Stop | None) -> _Acted:
         """Execute ``command``; a robot failure is returned as ``error`` (the episode ends)."""
