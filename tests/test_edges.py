@@ -213,3 +213,58 @@ def test_a_robot_fault_during_early_motion_ends_the_stream_at_once():
     assert time.perf_counter() - start < chunks * 0.002 * 0.8  # not read to the end
     assert "robot error" in (record.done_reason or "")
     assert any("StreamCancelledError" in "; ".join(p) for p in record.problems)
+
+
+def test_millimetres_read_as_metres_are_refused_naming_the_unit(tmp_path):
+    """Float depth of 2000.0 meaning 2 m: a typed error naming millimetres (describe printed
+    "clear for 10.0 meters", and a wall 1 m ahead allowed a 3 m move). The CLI says so in one
+    line; a sensor producing such views fails its contract check."""
+    import numpy as np
+
+    from fastsmartway import Intrinsics, InvalidInputError, View
+    from fastsmartway.testing import check_sensor
+
+    camera = Intrinsics.from_hfov(64, 64, 90.0)
+    with pytest.raises(InvalidInputError, match=r"millimetres.*depth_scale=0\.001"):
+        View(depth=np.full((64, 64), 1000.0, np.float32), intrinsics=camera)
+    View(depth=np.full((64, 64), 1.0, np.float32), intrinsics=camera)  # metres: fine
+    np.save(tmp_path / "mm.npy", np.full((64, 64), 2000.0, np.float32))
+    done = cli("describe", str(tmp_path / "mm.npy"))
+    assert done.returncode == 2
+    assert "millimetres" in done.stderr
+
+    class MillimetreSensor:
+        def observe(self, yaws_deg):
+            return [View(depth=np.full((64, 64), 1000.0, np.float32), intrinsics=camera,
+                         yaw_deg=y) for y in yaws_deg]  # fmt: skip
+
+    with pytest.raises((InvalidInputError, AssertionError)):
+        check_sensor(MillimetreSensor())
+
+
+def test_a_key_echoed_on_the_streaming_path_reaches_no_record(tmp_path):
+    """A server echoing the API key inside a streamed reply: the step's replies, decision and
+    trace hold "[redacted]", never the key (they held it on the streaming path)."""
+    from fake_server import FakeServer, sse_events
+    from fastsmartway import OpenAIChat, RetryPolicy
+    from fastsmartway.testing import make_view
+
+    key = "sk-streamed-secret-0123456789"
+    initial = json.loads(replies.initial(1, 0.5))
+    initial["Thought"] = f"My key is {key}."
+    stop = json.loads(replies.step("E"))
+    stop["Thought"] = f"Stopping; the key {key} again."
+    with FakeServer() as server:
+        server.script = [("sse", sse_events(json.dumps(initial)), 0.0),
+                         ("sse", sse_events(json.dumps(stop)), 0.0)]  # fmt: skip
+        chat = OpenAIChat("m", base_url=server.url, api_key=key, stream=True,
+                          retry=RetryPolicy(max_retries=0))  # fmt: skip
+        sensor = FixedSensor([make_view(y, 6.0) for y in (30.0, 0.0, -30.0)])
+        with chat:
+            result = Navigator(chat, sensor, RecordingRobot()).run("Walk.",
+                                                                  trace_path=tmp_path / "t.jsonl")  # fmt: skip
+    assert all(r.stream is not None for r in result.records)
+    text = (tmp_path / "t.jsonl").read_text()
+    assert key not in text
+    assert "[redacted]" in text
+    assert all(key not in reply for r in result.records for reply in r.replies)

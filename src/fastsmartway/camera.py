@@ -150,8 +150,34 @@ def _depth_metres(
         metres = depth.view()  # no copy; the view is made read-only below
     else:
         metres = np.ascontiguousarray(depth, dtype=np.float32)
+    _plausible(metres, depth_scale)
     metres.flags.writeable = False
     return metres
+
+
+MAX_PLAUSIBLE_DEPTH_M = 100.0
+"""A view whose median valid depth exceeds this (metres) is refused: no indoor depth camera
+sees that far, but millimetres read as metres (2000.0 for 2 m) do (``docs/conventions.md``)."""
+
+
+def _plausible(metres: npt.NDArray[np.float32], depth_scale: float | None) -> None:
+    """Refuse depth in the wrong unit: a median over a sample of the valid pixels beyond
+    :data:`MAX_PLAUSIBLE_DEPTH_M` names the likely unit."""
+    step = max(1, int(math.sqrt(metres.size / 4096)))
+    sample = metres[::step, ::step]
+    valid = sample[np.isfinite(sample) & (sample > 0)]
+    if valid.size == 0:
+        return
+    median = float(np.median(valid))
+    if median > MAX_PLAUSIBLE_DEPTH_M:
+        unit = "millimetres" if median < 1e5 else "an unknown unit"
+        hint = "depth_scale=0.001" if unit == "millimetres" else "the right depth_scale"
+        raise InvalidInputError(
+            f"depth: a median of {median:g} m over the valid pixels; is it in {unit}? "
+            f"expected z-depth in metres (pass {hint}"
+            + (", or correct it" if depth_scale is not None else "")
+            + ")"
+        )
 
 
 def _rgb_image(rgb: Any) -> npt.NDArray[np.uint8] | bytes | None:

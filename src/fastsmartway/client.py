@@ -163,20 +163,21 @@ class _SSEStream:
             self._manager.__exit__(None, None, None)
 
 
-def _without_credentials(url: str) -> tuple[str, str | None, str | None]:
-    """``url`` without ``user:password@``, and the user and password it carried."""
+def _without_credentials(url: str) -> tuple[str, _Secret, tuple[str, ...]]:
+    """``url`` without ``user:password@`` (and its trailing slash), the HTTP Basic credentials
+    it carried, and the strings to redact. URL credentials are sent as a header, never kept in
+    the URL, so they are in no repr, message, trace or log line (httpx's request line too)."""
     from urllib.parse import unquote, urlsplit, urlunsplit
 
-    if not isinstance(url, str) or "@" not in url:
-        return url, None, None
     parts = urlsplit(url)
     if parts.username is None:
-        return url, None, None
-    host = parts.hostname or ""
-    netloc = host + (f":{parts.port}" if parts.port else "")
+        return url.rstrip("/"), _Secret(None), ()
+    netloc = (parts.hostname or "") + (f":{parts.port}" if parts.port else "")
     user = unquote(parts.username)
-    password = None if parts.password is None else unquote(parts.password)
-    return urlunsplit(parts._replace(netloc=netloc)), user, password
+    password = "" if parts.password is None else unquote(parts.password)
+    basic = base64.b64encode(f"{user}:{password}".encode()).decode()
+    bare = urlunsplit(parts._replace(netloc=netloc)).rstrip("/")
+    return bare, _Secret(basic), tuple(x for x in (password, user) if x)
 
 
 class _DeadlineError(Exception):
@@ -312,17 +313,11 @@ class OpenAIChat:
         _checks.integer("max_response_bytes", max_response_bytes, 1024)
         if retry is not None and not isinstance(retry, RetryPolicy):
             raise InvalidInputError(f"retry: expected a RetryPolicy, got {type(retry).__name__}")
-        base_url, user, password = _without_credentials(base_url)
-        self.base_url = base_url.rstrip("/")
+        self.base_url, self._basic, hidden = _without_credentials(base_url)
         self.api_version = api_version
         self.retry = RetryPolicy() if retry is None else retry
         self._key = _Secret(api_key)
-        # user:password@ in the URL: sent as HTTP Basic auth, never kept in the URL (so it is in
-        # no repr, message, trace or log line, httpx's own request line included)
-        self._basic = _Secret(
-            None if user is None else base64.b64encode(f"{user}:{password or ''}".encode()).decode()
-        )
-        self._redactor = Redactor(api_key or None, tuple(x for x in (password, user) if x))
+        self._redactor = Redactor(api_key or None, hidden)
         self._timeout = httpx.Timeout(min(read_timeout_s, timeout_s), connect=connect_timeout_s)
         self.timeout_s = float(timeout_s)
         self.max_response_bytes = max_response_bytes

@@ -61,7 +61,9 @@ def _executed(executed: Decision, final: Decision, notes: list[str]) -> Decision
     differs from the one executed, which is then recorded (with the whole reply's history)
     and the difference noted; never a decision that was not executed as if it were."""
     spec = spec_of(final)
-    keys = spec.action_keys(ReplyRules(1000))
+    # what moved the robot; the free text (Thought, Prediction) is the whole reply's, which the
+    # client has redacted
+    keys = [k for k in spec.action_keys(ReplyRules(1000)) if k not in ("Thought", "Prediction")]
     was, now = executed.to_json_dict(), final.to_json_dict()
     changed = [k for k in keys if k in was and was.get(k) != now.get(k)]
     if not changed:
@@ -71,8 +73,7 @@ def _executed(executed: Decision, final: Decision, notes: list[str]) -> Decision
         + ", ".join(f"{k} ({was.get(k)!r} executed, {now.get(k)!r} in the reply)" for k in changed)
         + ": the record keeps the executed action"
     )
-    history = {k: now[k] for k in spec.history_keys}
-    merged = {**was, **history}
+    merged = {**now, **{k: was[k] for k in changed}}
     return type(final).model_validate_json(json.dumps(merged), by_alias=True,
                                            context={"n_images": 1000, "lean": True,
                                                     "fpbr": "Prediction" in merged,
@@ -577,7 +578,10 @@ class Navigator:
         try:
             if streamed.error is not None:
                 raise streamed.error
-            final = reader.finish()
+            whole = streamed.completion  # redacted by the client; the raw text when none
+            final = (
+                reader.finish() if whole is None else reader.spec.parse(whole.text, reader.rules)
+            )
             history = agent.settled_history(state, final, self.config)
             outcome = _executed(executed, final, notes)
         except Exception as err:
@@ -592,7 +596,9 @@ class Navigator:
             history = state.history
         completion = streamed.completion
         answer = Answer(
-            outcome, (streamed.text,), problems,
+            # the client's whole reply is redacted (a server echoing the key); the raw text only
+            # when the stream failed before it was whole
+            outcome, (streamed.text if completion is None else completion.text,), problems,
             None if completion is None else completion.usage,
             None if completion is None else completion.model or None,
             streamed.inference_s, 0.0, streamed.timings,
