@@ -15,13 +15,28 @@ def tests(session: nox.Session) -> None:
     session.run("pytest", *session.posargs)
 
 
+# the tests of the numba kernels (describer, clearance, metrics), the same list `.ci/run` runs
+# with the JIT off; the rest of the suite exercises them compiled
+KERNEL_TESTS = (
+    "tests/test_describe_analytic.py",
+    "tests/test_describe_properties.py",
+    "tests/test_describe_wording.py",
+    "tests/test_inputs.py",
+    "tests/test_metrics.py",
+    "tests/test_safety.py",
+)
+
+
 @nox.session
 def tests_nojit(session: nox.Session) -> None:
-    """The test suite with NUMBA_DISABLE_JIT=1: the kernels run as plain Python, line by line."""
+    """The kernels' tests with NUMBA_DISABLE_JIT=1: the kernels run as plain Python, line by
+    line (``nox -s tests_nojit -- tests`` runs the whole suite so, which takes long: the
+    simulator's ray caster then runs in Python)."""
     session.install(".[test]")
     session.run(
-        "pytest", "-p", "no:cacheprovider", *session.posargs, env={"NUMBA_DISABLE_JIT": "1"}
-    )
+        "pytest", "-p", "no:cacheprovider", *(session.posargs or KERNEL_TESTS),
+        env={"NUMBA_DISABLE_JIT": "1"},
+    )  # fmt: skip
 
 
 @nox.session
