@@ -268,3 +268,27 @@ def test_a_key_echoed_on_the_streaming_path_reaches_no_record(tmp_path):
     assert key not in text
     assert "[redacted]" in text
     assert all(key not in reply for r in result.records for reply in r.replies)
+
+
+@pytest.mark.parametrize(
+    ("body", "problem"),
+    [
+        ("{% for i in range(100000) %}{% for j in range(100000) %}{% endfor %}{% endfor %}",
+         "range"),
+        ("{{ 'x' * 4000000000 }}", "repetition"),
+        ("{{ 2 ** 100000000 }}", "exponent"),
+        ("{% for i in range(900000) %}xx{% endfor %}", "characters"),
+    ],
+)  # fmt: skip
+def test_a_user_template_cannot_hang_or_exhaust_memory(tmp_path, body, problem):
+    """Nested range(100000) loops (a hang), 'x' * 4e9 (a MemoryError), a huge power, a huge
+    output: a TemplateError in well under a second, naming the limit."""
+    import prompt_fixtures as fx
+    from fastsmartway import PromptLibrary, TemplateError
+
+    (tmp_path / "step.j2").write_text("{% block user %}" + body + "{% endblock %}")
+    library = PromptLibrary(template_dir=tmp_path)
+    start = time.perf_counter()
+    with pytest.raises(TemplateError, match=problem):
+        library.render_step(fx.step_context(**fx.ABLATIONS["both"]))
+    assert time.perf_counter() - start < 5.0

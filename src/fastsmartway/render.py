@@ -11,7 +11,8 @@ from __future__ import annotations
 import functools
 import os
 import re
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -186,6 +187,55 @@ class TaggingContext:
 
 _MARKER = re.compile("\x00IMAGE (\\d+)\x00")
 
+MAX_RENDER_CHARS = 1_000_000
+"""The longest text one template block may render (a prompt is a few thousand characters)."""
+MAX_RANGE_ITEMS = 1_000_000
+"""The most items ``range()`` may yield over one render (nested loops included)."""
+
+_budget = threading.local()
+
+
+def _bounded_range(*args: int) -> Iterator[int]:
+    """``range`` for templates, counting every item against :data:`MAX_RANGE_ITEMS` per render
+    (a user's nested ``range(100000)`` loops would otherwise hang the step)."""
+    for value in range(*args):
+        _budget.items = getattr(_budget, "items", 0) + 1
+        if _budget.items > MAX_RANGE_ITEMS:
+            raise jinja2.exceptions.SecurityError(
+                f"loops over range() went past {MAX_RANGE_ITEMS} items in one render"
+            )
+        yield value
+
+
+class _BoundedSandbox(jinja2.sandbox.ImmutableSandboxedEnvironment):
+    """The immutable sandbox, with repetition (``'x' * 4e9``, ``2 ** 10**9``) bounded too."""
+
+    intercepted_binops = frozenset({"*", "**"})
+
+    def call_binop(self, context: Any, operator: str, left: Any, right: Any) -> Any:
+        sized = next((v for v in (left, right) if isinstance(v, (str, list, tuple))), None)
+        count = right if sized is left else left
+        repeated = operator == "*" and sized is not None and isinstance(count, (int, float))
+        if repeated and len(sized) * max(0.0, float(count)) > MAX_RENDER_CHARS:  # type: ignore[arg-type]
+            raise jinja2.exceptions.SecurityError(
+                f"a repetition of {len(sized)} x {count:g} is over {MAX_RENDER_CHARS} items"  # type: ignore[arg-type]
+            )
+        if operator == "**" and isinstance(right, (int, float)) and abs(right) > 4096:
+            raise jinja2.exceptions.SecurityError(f"an exponent of {right:g} is refused")
+        return super().call_binop(context, operator, left, right)
+
+
+def _joined(pieces: Iterator[str], name: str) -> str:
+    """A block's rendered text, stopped at :data:`MAX_RENDER_CHARS`."""
+    out: list[str] = []
+    size = 0
+    for piece in pieces:
+        size += len(piece)
+        if size > MAX_RENDER_CHARS:
+            raise TemplateError(name, f"renders over {MAX_RENDER_CHARS} characters")
+        out.append(piece)
+    return "".join(out).strip()
+
 
 def _image_marker(index: int) -> str:
     return f"\x00IMAGE {int(index)}\x00"
@@ -252,7 +302,7 @@ class PromptLibrary:
                 )
             search.insert(0, path)
         # sandboxed: a user's template cannot reach Python internals (docs/failures.md)
-        env = jinja2.sandbox.ImmutableSandboxedEnvironment(
+        env = _BoundedSandbox(
             loader=jinja2.FileSystemLoader(search),
             undefined=jinja2.StrictUndefined,
             autoescape=False,
@@ -261,6 +311,7 @@ class PromptLibrary:
             keep_trailing_newline=False,
         )
         env.globals["image"] = _image_marker
+        env.globals["range"] = _bounded_range
         object.__setattr__(self, "_env", env)
 
     # -- rendering -----------------------------------------------------------------
@@ -269,8 +320,9 @@ class PromptLibrary:
         try:
             template = self._env.get_template(name)
             context = template.new_context(variables)
+            _budget.items = 0
             return {
-                block: "".join(render(context)).strip() for block, render in template.blocks.items()
+                block: _joined(render(context), name) for block, render in template.blocks.items()
             }
         except jinja2.TemplateNotFound as err:
             raise TemplateError(name, f"template not found: {err.name}") from err
