@@ -292,3 +292,42 @@ def test_a_user_template_cannot_hang_or_exhaust_memory(tmp_path, body, problem):
     with pytest.raises(TemplateError, match=problem):
         library.render_step(fx.step_context(**fx.ABLATIONS["both"]))
     assert time.perf_counter() - start < 5.0
+
+
+def test_the_streaming_deadline_holds_on_every_read_and_lines_are_bounded():
+    """A server trickling one byte at a time with no newline: timeout_s=1 ends the call in about
+    a second (it took until the server quit); a 9 MB line: refused at the byte limit, before it
+    is assembled; the navigator's decision_timeout_s applies to a streamed reply too."""
+    from fake_server import FakeServer
+    from fastsmartway import (
+        BadResponseError,
+        MLLMTimeoutError,
+        OpenAIChat,
+        Prompt,
+        RetryPolicy,
+        TextPart,
+    )
+    from fastsmartway.chat import Message
+    from fastsmartway.testing import make_view
+    from test_streaming import StreamingFake
+
+    prompt = Prompt((Message("user", (TextPart("hi"),)),))
+    with FakeServer() as server:
+        server.script = [("trickle", 0.2, b"data: " + b"x" * 100),
+                         ("raw", 200, b"data: " + b"x" * 9_000_000, {})]  # fmt: skip
+        with OpenAIChat("m", base_url=server.url, stream=True, timeout_s=1.0,
+                        max_response_bytes=1_000_000, retry=RetryPolicy(max_retries=0)) as chat:  # fmt: skip
+            start = time.perf_counter()
+            with pytest.raises(MLLMTimeoutError, match="took longer than timeout_s=1 s"):
+                chat.complete(prompt)
+            assert time.perf_counter() - start < 5.0
+            with pytest.raises(BadResponseError, match="max_response_bytes"):
+                chat.complete(prompt)
+    slow_reply = StreamingFake([replies.initial(1, 0.5)], delay_s=0.05)
+    sensor = FixedSensor([make_view(y, 6.0) for y in (30.0, 0.0, -30.0)])
+    nav = Navigator(slow_reply, sensor, RecordingRobot(), decision_timeout_s=0.3)
+    nav.reset("Walk.")
+    record = nav.step()
+    assert record.failure is not None
+    assert "DecisionTimeoutError" in record.failure
+    assert record.command is None

@@ -187,13 +187,16 @@ def stream_reply(
     clock: Clock,
     on_action: Callable[[Decision], None],
     cancel: threading.Event | None = None,
+    deadline_s: float | None = None,
 ) -> Streamed:
     """Stream the reply into ``reader``; call ``on_action`` once, as soon as the action keys
     are whole and valid (``docs/latency.md``), and read the rest while it acts.
 
     Action keys that do not make a valid decision are not acted on: the whole reply is then
     judged as usual. An exception of ``on_action`` ends the stream and is raised; ``cancel``
-    set (the motion failed) ends it at the next delta, closed, as a stream error.
+    set (the motion failed) ends it at the next delta, closed, as a stream error; so does
+    ``deadline_s`` passing (a ``DecisionTimeoutError``: the navigator's decision deadline holds
+    on both paths; a stream that sends nothing at all is bounded by the client's own timeout).
     """
     first_token: float | None = None
     action_at: float | None = None
@@ -208,6 +211,10 @@ def stream_reply(
         for delta in stream:
             if cancel is not None and cancel.is_set():
                 raise StreamCancelledError("the motion started on the action keys failed")
+            if deadline_s is not None and clock() - start > deadline_s:
+                raise DecisionTimeoutError(
+                    f"the streamed reply was not whole within {deadline_s:g} s"
+                )
             if first_token is None:
                 first_token = clock() - start
             reader.feed(delta if isinstance(delta, str) else "")

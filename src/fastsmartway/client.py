@@ -129,20 +129,37 @@ class _SSEStream:
         )
         self._on_finished(self._completion)
 
-    def _events(self) -> Iterator[wire.StreamEvent]:
-        decoder = wire.SSEDecoder()
+    def _lines(self) -> Iterator[str]:
+        """The stream's lines, checked against the deadline and the byte limit on every chunk
+        read (a server trickling bytes without a newline, or sending one 400 MB line, is
+        stopped before the line is assembled)."""
+        pending: list[str] = []
         size = 0
-        for line in self._response.iter_lines():
+        for chunk in self._response.iter_text():
             if time.monotonic() > self._deadline:
                 raise MLLMTimeoutError(
                     f"the stream from {self._url} took longer than timeout_s={self._timeout_s:g} s"
                 )
-            size += len(line)
+            size += len(chunk)
             if size > self._max_bytes:
                 raise BadResponseError(
                     f"the stream from {self._url} is over max_response_bytes={self._max_bytes}; "
                     "read no further"
                 )
+            parts = chunk.split("\n")
+            pending.append(parts[0])
+            if len(parts) == 1:
+                continue  # no line end yet: the piece waits (each character is looked at once)
+            yield "".join(pending).rstrip("\r")
+            for line in parts[1:-1]:
+                yield line.rstrip("\r")
+            pending = [parts[-1]]
+        if "".join(pending):
+            yield "".join(pending).rstrip("\r")
+
+    def _events(self) -> Iterator[wire.StreamEvent]:
+        decoder = wire.SSEDecoder()
+        for line in self._lines():
             data = decoder.line(line)
             if data is not None:
                 yield wire.stream_event(data, self._url, self._redact)

@@ -547,8 +547,8 @@ class Navigator:
                 name="fastsmartway-motion", daemon=True,
             ).start()  # fmt: skip
 
-        streamed = stream_reply(self.mllm, prompt, None if schema is None else schema,
-                                reader, self.clock, on_action, failed)  # fmt: skip
+        streamed = stream_reply(self.mllm, prompt, None if schema is None else schema, reader,
+                                self.clock, on_action, failed, self.decision_timeout_s)  # fmt: skip
         if not early:
             return None, streamed
         decision, step = early[0]
