@@ -179,6 +179,14 @@ class Streamed:
     timings: StreamTimings
 
 
+def _check_going(cancel: threading.Event | None, deadline_s: float | None, elapsed: float) -> None:
+    """Raise when a stream must end: the motion it started failed, or the deadline passed."""
+    if cancel is not None and cancel.is_set():
+        raise StreamCancelledError("the motion started on the action keys failed")
+    if deadline_s is not None and elapsed > deadline_s:
+        raise DecisionTimeoutError(f"the streamed reply was not whole within {deadline_s:g} s")
+
+
 def stream_reply(
     mllm: Any,
     prompt: Prompt,
@@ -194,9 +202,8 @@ def stream_reply(
 
     Action keys that do not make a valid decision are not acted on: the whole reply is then
     judged as usual. An exception of ``on_action`` ends the stream and is raised; ``cancel``
-    set (the motion failed) ends it at the next delta, closed, as a stream error; so does
-    ``deadline_s`` passing (a ``DecisionTimeoutError``: the navigator's decision deadline holds
-    on both paths; a stream that sends nothing at all is bounded by the client's own timeout).
+    set (the motion failed) or ``deadline_s`` passed ends it at the next delta, closed, as a
+    stream error (a stream sending nothing is bounded by the client's own timeout).
     """
     first_token: float | None = None
     action_at: float | None = None
@@ -209,12 +216,7 @@ def stream_reply(
     try:
         stream = mllm.stream(prompt, response_schema=schema)
         for delta in stream:
-            if cancel is not None and cancel.is_set():
-                raise StreamCancelledError("the motion started on the action keys failed")
-            if deadline_s is not None and clock() - start > deadline_s:
-                raise DecisionTimeoutError(
-                    f"the streamed reply was not whole within {deadline_s:g} s"
-                )
+            _check_going(cancel, deadline_s, clock() - start)
             if first_token is None:
                 first_token = clock() - start
             reader.feed(delta if isinstance(delta, str) else "")
