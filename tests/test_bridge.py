@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fastsmartway import SimulatorError
@@ -113,3 +114,33 @@ def test_headers_are_validated_before_anything_is_read(line, problem):
     assert isinstance(result, str)
     assert problem in result
     assert MAX_ARRAY_BYTES < 4e15
+
+
+def test_the_stand_ins_try_step_slides_along_walls_as_habitat_does(scenes):  # noqa: F811
+    """habitat-sim's navmesh try_step slides along a wall met at an angle; the stand-in does
+    too (it used to stop at first contact, kinder than the real one). habitat-check measures
+    the free run stepwise, so the slide does not overstate it."""
+    import math
+
+    from fastsmartway.episode import habitat_to_world, world_to_habitat
+    from fastsmartway.habitat import HabitatEnvironment
+    from fastsmartway.habitat.check import _free_run
+    from fastsmartway.habitat.standin import SimulatorBackend
+
+    episode = r2r_episodes((5,))[0]
+    backend = SimulatorBackend()
+    env = HabitatEnvironment(backend, scenes)
+    env.reset(episode)
+    sx, sy, _ = habitat_to_world(episode.start_position)
+    slid = 0
+    for angle in range(0, 360, 15):
+        d = (math.cos(math.radians(angle)), math.sin(math.radians(angle)))
+        end = world_to_habitat((sx + 10 * d[0], sy + 10 * d[1], 0.0))
+        x, y, _ = habitat_to_world(backend.try_step(list(episode.start_position), list(end)))
+        along = (x - sx) * d[0] + (y - sy) * d[1]
+        across = abs(-(x - sx) * d[1] + (y - sy) * d[0])
+        free = _free_run(env, list(episode.start_position), np.asarray(
+            [end[i] - episode.start_position[i] for i in range(3)]) / 10.0)  # fmt: skip
+        assert free <= along + 0.06  # stepwise never more than the straight part of a slide
+        slid += across > 0.1  # the agent went sideways along a wall
+    assert slid > 0

@@ -163,6 +163,12 @@ def test_every_command_has_help(command):
 JIT_ON = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
 
 
+def python_with_jit(code):
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=JIT_ON
+    )
+
+
 def test_warmup_compiles_the_kernels_a_run_needs():
     """warmup: exit 0 and one line; afterwards the describer, DTW and simulator kernels have code."""
     done = run("warmup")
@@ -177,9 +183,7 @@ def test_warmup_compiles_the_kernels_a_run_needs():
         "print(bool(_kernels.frontal_bins.signatures), bool(_dtw.dtw_distance.signatures),"
         " bool(sim_kernels.render.signatures))\n"
     )
-    check = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=JIT_ON
-    )
+    check = python_with_jit(code)
     assert check.stdout.split() == ["True", "True", "True"], check.stderr
 
 
@@ -196,9 +200,7 @@ def test_warmup_without_the_simulator_compiles_every_robot_kernel():
         "print(*[n for n in entry if not getattr(_kernels, n).signatures] or ['all'])\n"
         "print(bool(sim_kernels.render.signatures))\n"
     )
-    check = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=JIT_ON
-    )
+    check = python_with_jit(code)
     assert check.stdout.split() == ["all", "False"], check.stderr
 
 

@@ -12,7 +12,7 @@ import time
 import pytest
 
 import replies
-from fastsmartway import Completion, NavigationError, Navigator
+from fastsmartway import Completion, NavigationError, Navigator, Stop
 from fastsmartway.testing import FixedSensor, RecordingRobot
 
 
@@ -213,6 +213,9 @@ def test_a_robot_fault_during_early_motion_ends_the_stream_at_once():
     assert time.perf_counter() - start < chunks * 0.002 * 0.8  # not read to the end
     assert "robot error" in (record.done_reason or "")
     assert any("StreamCancelledError" in "; ".join(p) for p in record.problems)
+    # nothing outlives the step: the motion thread ended, the stream was closed, Stop was sent
+    assert not [t for t in threading.enumerate() if t.name == "fastsmartway-motion"]
+    assert robot.commands[-1] == Stop()
 
 
 def test_millimetres_read_as_metres_are_refused_naming_the_unit(tmp_path):
@@ -331,3 +334,20 @@ def test_the_streaming_deadline_holds_on_every_read_and_lines_are_bounded():
     assert record.failure is not None
     assert "DecisionTimeoutError" in record.failure
     assert record.command is None
+
+
+def test_a_capped_process_pool_run_leaves_no_process_behind(tmp_path):
+    """The cap's counters live in a manager process for a process pool: it ends with the
+    evaluation, whatever the episodes did."""
+    import concurrent.futures
+    import multiprocessing
+
+    import fake_env
+    from fastsmartway import evaluate
+
+    eps = [fake_env.episode(i, 2.5) for i in range(1, 4)]
+    with concurrent.futures.ProcessPoolExecutor(max_workers=2) as pool:
+        report = evaluate(eps, fake_env.make_environment, fake_env.make_navigator,
+                          executor=pool, max_cost_usd=1.0, progress=False)  # fmt: skip
+    assert report.finished == 3
+    assert multiprocessing.active_children() == []

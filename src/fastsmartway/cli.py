@@ -980,10 +980,7 @@ class _PipeSafe:
             try:
                 return int(self._stream.write(text))
             except BrokenPipeError:
-                self._closed = True
-                # later flushes (at exit too) go to /dev/null instead of raising again
-                with contextlib.suppress(OSError, ValueError):
-                    os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+                self._silence()
         return len(text)
 
     def flush(self) -> None:
@@ -991,9 +988,13 @@ class _PipeSafe:
             try:
                 self._stream.flush()
             except BrokenPipeError:
-                self._closed = True
-                with contextlib.suppress(OSError, ValueError):
-                    os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+                self._silence()
+
+    def _silence(self) -> None:
+        """The reader is gone: later writes and flushes (at exit too) go to /dev/null."""
+        self._closed = True
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._stream, name)

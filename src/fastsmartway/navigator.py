@@ -11,7 +11,6 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
-import json
 import os
 import threading
 import time
@@ -34,7 +33,7 @@ from .describe import (
     panorama_description,
     scan_views,
 )
-from .errors import FastSmartWayError, InvalidInputError, NavigationError
+from .errors import DecisionParseError, FastSmartWayError, InvalidInputError, NavigationError
 from .phases import PHASES, Decision, PhaseSpec, ReplyRules, spec_of
 from .protocols import (
     MLLM,
@@ -73,11 +72,7 @@ def _executed(executed: Decision, final: Decision, notes: list[str]) -> Decision
         + ", ".join(f"{k} ({was.get(k)!r} executed, {now.get(k)!r} in the reply)" for k in changed)
         + ": the record keeps the executed action"
     )
-    merged = {**now, **{k: was[k] for k in changed}}
-    return type(final).model_validate_json(json.dumps(merged), by_alias=True,
-                                           context={"n_images": 1000, "lean": True,
-                                                    "fpbr": "Prediction" in merged,
-                                                    "disambiguation": "Confuse" in merged})  # fmt: skip
+    return spec.restore({**now, **{k: was[k] for k in changed}})
 
 
 def _same_yaw(a: float, b: float) -> bool:
@@ -567,8 +562,6 @@ class Navigator:
         the previous history when the remainder is unusable (the motion stands). The record
         keeps the action that was executed; when the whole reply says otherwise (a draft
         object before the final one), a note says so."""
-        from .errors import DecisionParseError
-
         notes = [*step.notes, *acted.notes]
         if streamed.completion is not None:
             notes = [*streamed.completion.notes, *notes]

@@ -9,6 +9,7 @@ names. A phase's one spelling is its :class:`Phase` value.
 from __future__ import annotations
 
 import enum
+import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -184,6 +185,20 @@ class PhaseSpec:
             DecisionParseError: with ``.raw`` and ``.problems``.
         """
         return self._parse(text, rules)
+
+    def restore(self, data: Mapping[str, Any]) -> Decision:
+        """A decision from its JSON form (a record read back, a merged early action): judged
+        with the rules its keys show (Prediction: FPBR on, Confuse: Disambiguation on), any
+        image number, and the lean profile's empty progress allowed where it applies; the
+        parser judged it against what was asked when it was first made.
+
+        Raises:
+            DecisionParseError: not a valid decision of this phase.
+        """
+        rules = ReplyRules(
+            1000, fpbr="Prediction" in data, disambiguation="Confuse" in data, lean=self.profiled
+        )
+        return self._parse(json.dumps(dict(data)), rules)
 
     def schema(self, rules: ReplyRules) -> dict[str, Any]:
         """The ``json_schema`` entry of ``response_format`` for the reply."""

@@ -30,7 +30,7 @@ from pydantic import (
 from .agent import Clamp
 from .decisions import DisambiguationDecision, InitialDecision, StepDecision
 from .errors import DecisionParseError, InvalidInputError, TraceError
-from .phases import PHASES, Phase, ReplyRules, phase_named
+from .phases import PHASES, Phase, phase_named
 from .protocols import Command, MotionResult, Move, Pose, Stop, Usage
 
 __all__ = [
@@ -196,14 +196,8 @@ class StepRecord(_Record):
             return value
         if spec is None or not isinstance(value, dict):
             raise ValueError(f"expected a decision object of phase {phase!r}")
-        rules = ReplyRules(
-            1000,
-            fpbr="Prediction" in value,
-            disambiguation="Confuse" in value,
-            lean=spec.profiled,
-        )
         try:
-            return spec.parse(json.dumps(value), rules)
+            return spec.restore(value)
         except DecisionParseError as err:
             raise ValueError(
                 f"not a valid {spec.name} decision: {'; '.join(err.problems)}"

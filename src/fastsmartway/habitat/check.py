@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -47,8 +48,7 @@ def _depth_checks(env: HabitatEnvironment, episode: Episode, view: View) -> list
     middle = scan.distance_m[len(scan.distance_m) // 2 - 2 : len(scan.distance_m) // 2 + 3]
     described = float(np.nanmin(middle)) if np.isfinite(middle).any() else math.nan
     forward = np.asarray(habitat_forward(rotation))
-    far = env.backend.try_step(start, list(np.asarray(start) + forward * 10.0))
-    free = float(np.dot(np.asarray(far) - np.asarray(start), forward))
+    free = _free_run(env, start, forward)
     assert view.depth is not None
     checks.append(Check(
         "depth is metres (not VLN-CE's [0, 1])",
@@ -63,6 +63,20 @@ def _depth_checks(env: HabitatEnvironment, episode: Episode, view: View) -> list
         not math.isnan(described) and free <= described + 0.5,
     ))  # fmt: skip
     return checks
+
+
+def _free_run(env: HabitatEnvironment, start: list[float], forward: Any) -> float:
+    """How far the navmesh lets the agent go straight ahead: ``try_step`` in 5 cm steps, up to
+    10 m, stopping at the first step that does not end where it aimed (a real ``try_step``
+    slides along a wall met at an angle, so one long step would overstate the free run)."""
+    here = np.asarray(start, dtype=np.float64)
+    for k in range(200):
+        target = here + forward * 0.05
+        reached = np.asarray(env.backend.try_step(list(here), list(target)), dtype=np.float64)
+        if float(np.linalg.norm(reached - target)) > 0.005:
+            return 0.05 * k + max(0.0, float(np.dot(reached - here, forward)))
+        here = reached
+    return 10.0
 
 
 def _yaw_check(env: HabitatEnvironment, episode: Episode) -> Check:

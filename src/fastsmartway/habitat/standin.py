@@ -103,12 +103,17 @@ class SimulatorBackend:
         ex, ey, _ = habitat_to_world(end)
         length = math.hypot(ex - sx, ey - sy)
         n = max(1, math.ceil(length / 0.02))
+        dx, dy = (ex - sx) / n, (ey - sy) / n
         x, y = sx, sy
-        for k in range(1, n + 1):
-            nx, ny = sx + (ex - sx) * k / n, sy + (ey - sy) * k / n
-            if not world.grid.is_free(nx, ny):
+        for _ in range(n):
+            # as habitat-sim's navmesh try_step: a blocked step slides along the wall (the
+            # component of the motion the wall allows), it does not stop at first contact
+            for mx, my in ((dx, dy), (dx, 0.0), (0.0, dy)):
+                if (mx or my) and world.grid.is_free(x + mx, y + my):
+                    x, y = x + mx, y + my
+                    break
+            else:
                 break
-            x, y = nx, ny
         return list(world_to_habitat((x, y, 0.0)))
 
     def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
