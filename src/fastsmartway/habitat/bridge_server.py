@@ -60,18 +60,33 @@ class HabitatSimBackend:
         self.hfov_deg, self.height_m = float(hfov_deg), float(height_m)
         self.sim = None
 
+    def _sensor_spec(self):
+        """A camera sensor spec, on either API (feature-detected, not by version number):
+        habitat-sim 0.2+ has ``CameraSensorSpec`` with a float ``hfov``; 0.1.7 (VLN-CE's) has
+        only ``SensorSpec``, whose field of view is the string ``parameters["hfov"]``."""
+        hs = self.hs
+        if hasattr(hs, "CameraSensorSpec"):
+            spec = hs.CameraSensorSpec()
+            spec.hfov = self.hfov_deg
+        else:
+            spec = hs.SensorSpec()
+            spec.parameters["hfov"] = str(self.hfov_deg)
+        return spec
+
     def _config(self, scene_path):
         hs = self.hs
         sim_cfg = hs.SimulatorConfiguration()
-        sim_cfg.scene_id = scene_path
+        if hasattr(sim_cfg, "scene_id"):
+            sim_cfg.scene_id = scene_path
+        else:  # releases before 0.1.7 named it scene.id
+            sim_cfg.scene.id = scene_path
         sensors = []
         for uuid, kind, size in (("rgb", hs.SensorType.COLOR, self.rgb_px),
                                  ("depth", hs.SensorType.DEPTH, self.depth_px)):  # fmt: skip
-            spec = hs.CameraSensorSpec()
+            spec = self._sensor_spec()
             spec.uuid = uuid
             spec.sensor_type = kind
             spec.resolution = [size, size]
-            spec.hfov = self.hfov_deg
             spec.position = [0.0, self.height_m, 0.0]
             sensors.append(spec)
         agent_cfg = hs.agent.AgentConfiguration()

@@ -134,7 +134,14 @@ class HabitatEnvironment:
         """
         glb, navmesh = resolve_scene(self.scenes_dir, episode.scene_id)
         if self._scene != str(glb):
-            self.backend.load_scene(str(glb), str(navmesh))
+            try:
+                self.backend.load_scene(str(glb), str(navmesh))
+            except SimulatorError as err:
+                raise SimulatorError(f"scene {glb}: habitat cannot load it: {err}") from err
+            except Exception as err:  # habitat-sim in-process raises a bare RuntimeError
+                raise SimulatorError(
+                    f"scene {glb}: habitat cannot load it: {type(err).__name__}: {err}"
+                ) from err
             self._scene = str(glb)
         self.episode = episode
         self._position = tuple(float(c) for c in episode.start_position)  # type: ignore[assignment]
@@ -193,9 +200,11 @@ class HabitatEnvironment:
         """Turn by the command's angle at once, then drive in 0.25 m steps with ``try_step``.
 
         A distance that is not a multiple of 0.25 m ends with one shorter step of the
-        remainder (the distance is executed, not rounded). A step whose end differs from its
-        target by more than 1 cm (the navmesh slid or stopped the agent) is a collision; the
-        motion stops after a step that made no headway.
+        remainder (the distance is executed, not rounded). A step that moved the agent less
+        far horizontally than it asked (the navmesh slid or stopped it) is a collision, as in
+        habitat-sim's own step filter but on the floor plane, so the height a step gains on a
+        stair or a slope is not one (docs/habitat.md); the motion stops after a step that
+        made no headway.
         """
         if isinstance(command, Stop):
             return MotionResult(0.0, 0.0)
@@ -210,7 +219,7 @@ class HabitatEnvironment:
             target = np.asarray(self._position) + forward * step
             end = self.backend.try_step(list(self._position), list(target))
             advance = float(np.dot(np.asarray(end) - np.asarray(self._position), forward))
-            if float(np.linalg.norm(np.asarray(end) - target)) > 0.01:
+            if _collided(self._position, end, step):
                 collided = True
             self._position = tuple(float(c) for c in end)  # type: ignore[assignment]
             self._path.append(self._position)
@@ -292,6 +301,19 @@ class HabitatFactory:
         self._backend()
         environment: HabitatEnvironment = self._local.environment
         return environment
+
+
+COLLISION_EPS_M2 = 1e-5
+"""habitat-sim's step filter's tolerance: a step collided when its squared distance moved
+falls short of the squared distance asked by more than this."""
+
+
+def _collided(start: Sequence[float], end: Sequence[float], asked_m: float) -> bool:
+    """The step from ``start`` to ``end`` (habitat's frame, y up) covered less floor than the
+    ``asked_m`` it was asked to: the horizontal distance, so a change of height is not a
+    collision."""
+    dx, dz = float(end[0]) - float(start[0]), float(end[2]) - float(start[2])
+    return dx * dx + dz * dz + COLLISION_EPS_M2 < asked_m * asked_m
 
 
 def _this_python() -> str:
