@@ -36,7 +36,8 @@ class FakeServer:
 
     Actions: ``("json", status, body, headers)``, ``("raw", status, bytes, headers)``,
     ``("sleep", seconds, action)``, ``("reset",)`` (half a body, then a TCP reset),
-    ``("trickle", seconds, bytes)`` (one byte at a time).
+    ``("trickle", seconds, bytes)`` (one byte at a time), ``("trickle-headers", seconds)``
+    (headers one byte at a time, never finished).
     An empty script answers 500.
     """
 
@@ -110,6 +111,19 @@ class FakeServer:
                             time.sleep(interval)
                     except OSError:
                         pass
+                    return None
+                if kind == "trickle-headers":  # ("trickle-headers", seconds between bytes)
+                    # the status line, then a header one byte at a time that never ends
+                    try:
+                        self.wfile.write(b"HTTP/1.1 200 OK\r\nX-Slow: ")
+                        self.wfile.flush()
+                        for _ in range(int(60 / action[1])):
+                            self.wfile.write(b"a")
+                            self.wfile.flush()
+                            time.sleep(action[1])
+                    except OSError:
+                        pass  # the client gave up: expected
+                    self.close_connection = True
                     return None
                 if kind == "trickle":  # ("trickle", seconds between bytes, body bytes)
                     data = action[2]

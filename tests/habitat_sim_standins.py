@@ -42,7 +42,7 @@ class _StringMap(dict):
 
 
 class SensorSpec017(_Strict):
-    __slots__ = ("uuid", "sensor_type", "resolution", "position", "orientation", "parameters")
+    __slots__ = ("orientation", "parameters", "position", "resolution", "sensor_type", "uuid")
 
     def __init__(self):
         self.uuid, self.sensor_type = "", SensorType.COLOR
@@ -52,7 +52,7 @@ class SensorSpec017(_Strict):
 
 
 class SensorSpec025(_Strict):
-    __slots__ = ("uuid", "sensor_type", "resolution", "position", "orientation")
+    __slots__ = ("orientation", "position", "resolution", "sensor_type", "uuid")
 
     def __init__(self):
         self.uuid, self.sensor_type = "", SensorType.COLOR
@@ -69,14 +69,14 @@ class CameraSensorSpec025(SensorSpec025):
 
 
 class SimulatorConfiguration(_Strict):
-    __slots__ = ("scene_id", "gpu_device_id")
+    __slots__ = ("gpu_device_id", "scene_id")
 
     def __init__(self):
         self.scene_id, self.gpu_device_id = "", 0
 
 
 class AgentConfiguration(_Strict):
-    __slots__ = ("sensor_specifications", "height", "radius")
+    __slots__ = ("height", "radius", "sensor_specifications")
 
     def __init__(self):
         self.sensor_specifications, self.height, self.radius = [], 1.5, 0.1

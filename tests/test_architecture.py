@@ -35,6 +35,7 @@ RANKS: dict[str, int] = {
     "asking": 16,
     "navigator": 16,
     "client": 16,
+    "deadline": 16,
     "tagger": 16,
     "replay": 16,
     "testing": 16,

@@ -351,3 +351,41 @@ def test_a_capped_process_pool_run_leaves_no_process_behind(tmp_path):
                           executor=pool, max_cost_usd=1.0, progress=False)  # fmt: skip
     assert report.finished == 3
     assert multiprocessing.active_children() == []
+
+
+@pytest.mark.parametrize("stream", [False, True], ids=["whole", "streaming"])
+def test_the_total_deadline_holds_in_the_header_phase(stream):
+    """A server that sends its headers one byte every 0.1 s and never finishes them: with
+    timeout_s=1 and a 30 s read timeout the call ends in about a second (per-read timeouts alone
+    never trip: the call lasted as long as the server went on); the preflight too."""
+    from fake_server import FakeServer
+    from fastsmartway import (
+        MLLMTimeoutError,
+        OpenAIChat,
+        Prompt,
+        RetriesExhaustedError,
+        RetryPolicy,
+        TextPart,
+    )
+    from fastsmartway.chat import Message
+
+    prompt = Prompt((Message("user", (TextPart("hi"),)),))
+    with FakeServer() as server:
+        server.default = ("trickle-headers", 0.1)
+        server.models = ("trickle-headers", 0.1)
+        with OpenAIChat("m", base_url=server.url, stream=stream, timeout_s=1.0,
+                        read_timeout_s=30.0, retry=RetryPolicy(max_retries=0)) as chat:  # fmt: skip
+            start = time.perf_counter()
+            call = (
+                (lambda: "".join(chat.stream(prompt)))
+                if stream
+                else (lambda: chat.complete(prompt))
+            )
+            with pytest.raises(RetriesExhaustedError, match="longer than timeout_s=1 s") as caught:
+                call()
+            assert time.perf_counter() - start < 4.0
+            assert isinstance(caught.value.last_error, MLLMTimeoutError)
+            start = time.perf_counter()
+            with pytest.raises(MLLMTimeoutError, match="preflight"):
+                chat.preflight()
+            assert time.perf_counter() - start < 4.0

@@ -13,7 +13,6 @@ import habitat_sim_standins
 from fastsmartway import Move, SimulatorError
 from fastsmartway.episode import yaw_to_habitat_rotation
 from fastsmartway.habitat import HabitatEnvironment, in_process_backend
-from fastsmartway.habitat.bridge_server import HabitatSimBackend
 from fastsmartway.habitat.standin import SimulatorBackend
 from test_habitat import r2r_episodes, scenes  # noqa: F401  (a fixture)
 
@@ -35,8 +34,10 @@ def test_sensors_are_configured_on_either_api(habitat_sim, tmp_path):
     backend.load_scene(str(scene), str(navmesh))
     backend.set_agent_state([1.0, 0.0, 2.0], list(yaw_to_habitat_rotation(30.0)))
     rgb, depth = backend.render([0.0])
-    assert rgb.shape == (48, 48, 3) and rgb.dtype == np.uint8
-    assert depth.shape == (64, 64) and depth.dtype == np.float32
+    assert rgb.shape == (48, 48, 3)
+    assert rgb.dtype == np.uint8
+    assert depth.shape == (64, 64)
+    assert depth.dtype == np.float32
     assert float(depth[0, 0]) == pytest.approx(79.0)  # the field of view the sensor was given
     position, rotation = backend.get_agent_state()
     assert position == pytest.approx([1.0, 0.0, 2.0])

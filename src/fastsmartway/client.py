@@ -10,6 +10,7 @@ server's body that reaches an exception is redacted.
 from __future__ import annotations
 
 import base64
+import contextlib
 import logging
 import os
 import random
@@ -21,7 +22,7 @@ from typing import Any
 
 import httpx
 
-from . import _checks, wire
+from . import _checks, deadline, wire
 from .chat import Prompt
 from .errors import (
     BadResponseError,
@@ -108,6 +109,11 @@ class _SSEStream:
                     self._parts.append(event.text)
                     yield event.text
         except httpx.TimeoutException as err:
+            if time.monotonic() >= self._deadline:
+                raise MLLMTimeoutError(
+                    f"the stream from {self._url} took longer than timeout_s={self._timeout_s:g} "
+                    f"s, after {len(''.join(self._parts))} characters"
+                ) from None
             raise MLLMTimeoutError(
                 f"the stream from {self._url} stalled after {len(''.join(self._parts))} "
                 f"characters ({type(err).__name__})"
@@ -135,7 +141,12 @@ class _SSEStream:
         stopped before the line is assembled)."""
         pending: list[str] = []
         size = 0
-        for chunk in self._response.iter_text():
+        chunks = self._response.iter_text()
+        while True:
+            with deadline.reads_until(self._deadline):  # every read, in whichever thread
+                chunk = next(chunks, None)
+            if chunk is None:
+                break
             if time.monotonic() > self._deadline:
                 raise MLLMTimeoutError(
                     f"the stream from {self._url} took longer than timeout_s={self._timeout_s:g} s"
@@ -195,6 +206,19 @@ def _without_credentials(url: str) -> tuple[str, _Secret, tuple[str, ...]]:
     basic = base64.b64encode(f"{user}:{password}".encode()).decode()
     bare = urlunsplit(parts._replace(netloc=netloc)).rstrip("/")
     return bare, _Secret(basic), tuple(x for x in (password, user) if x)
+
+
+@contextlib.contextmanager
+def _deadline_errors(until: float) -> Iterator[None]:
+    """Socket operations within the block end by ``until``; a timeout after it is the total
+    deadline's (``_DeadlineError``), one before it a per-operation timeout."""
+    try:
+        with deadline.reads_until(until):
+            yield
+    except httpx.TimeoutException:
+        if time.monotonic() >= until:
+            raise _DeadlineError from None
+        raise
 
 
 class _DeadlineError(Exception):
@@ -340,6 +364,8 @@ class OpenAIChat:
         self.max_response_bytes = max_response_bytes
         self._owns_client = http_client is None
         self._http = httpx.Client(timeout=self._timeout) if http_client is None else http_client
+        if not deadline.install(self._http):  # docs/failures.md, "Deadlines"
+            log.debug("a transport of the http client takes no deadline: checked per chunk only")
         self._sleep = sleep
         self._rng = rng if rng is not None else random.Random()
         self.streaming = bool(stream)
@@ -559,15 +585,11 @@ class OpenAIChat:
     def _post(self, body: dict[str, Any]) -> tuple[httpx.Response, str]:
         """POST ``body`` and read the whole response within ``timeout_s`` and
         ``max_response_bytes``; returns the response and its text."""
-        deadline = time.monotonic() + self.timeout_s
-        with self._http.stream(
-            "POST",
-            self.url,
-            json=body,
-            headers=self._headers(),
-            params=self._params,
+        until = time.monotonic() + self.timeout_s
+        with _deadline_errors(until), self._http.stream(
+            "POST", self.url, json=body, headers=self._headers(), params=self._params,
             timeout=self._timeout,
-        ) as response:
+        ) as response:  # fmt: skip
             chunks: list[bytes] = []
             size = 0
             for chunk in response.iter_bytes():
@@ -578,9 +600,9 @@ class OpenAIChat:
                         f"{self.max_response_bytes}; read no further"
                     )
                 chunks.append(chunk)
-                if time.monotonic() > deadline:
+                if time.monotonic() > until:
                     raise _DeadlineError
-            if time.monotonic() > deadline:
+            if time.monotonic() > until:
                 raise _DeadlineError
             raw = b"".join(chunks).decode(response.encoding or "utf-8", errors="replace")
         return response, raw
@@ -618,9 +640,10 @@ class OpenAIChat:
         """
         url = self.models_url
         try:
-            response = self._http.get(
-                url, headers=self._headers(), params=self._params, timeout=self._timeout
-            )
+            with deadline.reads_until(time.monotonic() + self.timeout_s):
+                response = self._http.get(
+                    url, headers=self._headers(), params=self._params, timeout=self._timeout
+                )
         except httpx.TimeoutException as err:
             raise MLLMTimeoutError(f"preflight: {url}: no answer ({type(err).__name__})") from None
         except httpx.TransportError as err:
@@ -667,21 +690,22 @@ class OpenAIChat:
         return opened
 
     def _open_stream(self, body: dict[str, Any]) -> Any:
-        deadline = time.monotonic() + self.timeout_s
+        until = time.monotonic() + self.timeout_s
         manager = self._http.stream(
             "POST", self.url, json=body, headers=self._headers(), params=self._params,
             timeout=self._timeout,
         )  # fmt: skip
-        response = manager.__enter__()
-        if response.status_code >= 400:
-            try:
-                raw = response.read()[: self.max_response_bytes].decode("utf-8", "replace")
-            finally:
-                manager.__exit__(None, None, None)
-            return response, raw
+        with _deadline_errors(until):
+            response = manager.__enter__()
+            if response.status_code >= 400:
+                try:
+                    raw = response.read()[: self.max_response_bytes].decode("utf-8", "replace")
+                finally:
+                    manager.__exit__(None, None, None)
+                return response, raw
         limits = (self.timeout_s, self.max_response_bytes)
         stream = _SSEStream(
-            manager, response, deadline, self.settings, self._redactor, self.url, limits,
+            manager, response, until, self.settings, self._redactor, self.url, limits,
             self._finished,
         )  # fmt: skip
         return response, stream
