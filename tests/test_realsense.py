@@ -139,3 +139,39 @@ def test_prompt_rgb_crops_the_centre_square():
     assert out.min() == 255
     with pytest.raises(InvalidInputError):
         RealSenseCamera().view(None)
+
+
+def test_the_streams_are_asked_for_explicitly():
+    """640x480 depth z16 and colour rgb8 at the frame rate, in a real rs.config, and a camera
+    that cannot stream the mode is one line naming it (the SDK's RuntimeError)."""
+    camera = RealSenseCamera(fps=30)
+    assert camera.stream_requests() == [
+        (rs.stream.depth, 640, 480, rs.format.z16, 30),
+        (rs.stream.color, 640, 480, rs.format.rgb8, 30),
+    ]
+    assert isinstance(camera.stream_config(), rs.config)
+
+    class Refusing:
+        def start(self, config):
+            assert isinstance(config, rs.config)
+            raise RuntimeError("Couldn't resolve requests")
+
+    with pytest.raises(InvalidInputError, match=r"640x480, 30 fps: Couldn't resolve"):
+        camera.start(Refusing())
+    with pytest.raises(InvalidInputError, match="fps"):
+        RealSenseCamera(fps=0)
+
+
+def test_the_colour_field_of_view_at_640x480():
+    """The D435's colour camera at 640x480 (fx ~616 px) is ~55 degrees wide, and three views at
+    +-30 degrees then let the safety corridor drive within +-26.5 degrees (docs/robots.md)."""
+    from fastsmartway import View
+    from fastsmartway.clearance import corridor_clearance, scan_obstacles
+
+    k = Intrinsics(616.0, 616.0, 319.5, 239.5, 640, 480)
+    assert math.degrees(2 * math.atan(320 / 616.0)) == pytest.approx(54.9, abs=0.05)
+    views = [View(depth=np.full((480, 640), 4.0, np.float32), intrinsics=k, yaw_deg=y,
+                  height_m=1.25) for y in (30.0, 0.0, -30.0)]  # fmt: skip
+    scan = scan_obstacles(views)
+    assert corridor_clearance(scan, 26.5).status != "uncovered"
+    assert corridor_clearance(scan, 27.0).status == "uncovered"

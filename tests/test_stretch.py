@@ -193,10 +193,85 @@ def test_the_stretch_command_without_the_robot_fails_in_one_line():
     import subprocess
     import sys
 
+    import os
+
+    env = {**os.environ, "FASTSMARTWAY_MODEL": "m", "OPENAI_BASE_URL": "http://127.0.0.1:9/v1"}
     done = subprocess.run([sys.executable, "-m", "fastsmartway.cli", "stretch", "Go to the door.",
-                           "--dry-run"], capture_output=True, text=True, timeout=300)  # fmt: skip
+                           "--dry-run"], capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
     assert done.returncode == 2
     assert len(done.stderr.strip().splitlines()) == 1
     assert (
         "stretch-body" in done.stderr or "pyrealsense2" in done.stderr or "RealSense" in done.stderr
     )
+
+
+class _FakeRealSense:
+    """The CLI's camera: the head camera above over an RealSense-like pipeline surface."""
+
+    body: FakeStretch | None = None
+    started_with: list = []
+
+    def __init__(self, **kwargs):
+        self.kwargs = kwargs
+        self.rs = type("rs", (), {"pipeline": lambda: type("P", (), {"stop": lambda self: None})()})
+        self._capture = camera(type(self).body)
+
+    def start(self, pipeline):
+        type(self).started_with.append(self.kwargs)
+
+    def capture(self, pipeline, yaw_deg):
+        return self._capture(yaw_deg)
+
+
+def test_the_documented_dry_run_prompts_the_model(monkeypatch, tmp_path, capsys):
+    """`fastsmartway stretch ... --dry-run`: the panorama keeps the yaws the head can pan to (all
+    but 120 degrees on an RE2/SE3), says which it skipped, and the model is asked (it never was:
+    the 12-view panorama was refused); the base never moves."""
+    from fake_server import FakeServer, completion
+    from fastsmartway import cli
+    from fastsmartway.robots import realsense, stretch
+
+    body = FakeStretch()
+    _FakeRealSense.body, _FakeRealSense.started_with = body, []
+    monkeypatch.setattr(stretch, "open_stretch", lambda: body)
+    monkeypatch.setattr(realsense, "RealSenseCamera", _FakeRealSense)
+    with FakeServer() as server:
+        server.script = [("json", 200, completion(replies.initial(2, 1.0)), {}),
+                         ("json", 200, completion(replies.step("E")), {})]  # fmt: skip
+        monkeypatch.setenv("FASTSMARTWAY_MODEL", "m")
+        monkeypatch.setenv("OPENAI_BASE_URL", server.url)
+        monkeypatch.setenv("OPENAI_API_KEY", "k")
+        status = cli.main(["stretch", "Go to the door.", "--dry-run", "--out", str(tmp_path)])
+        posts = [r for r in server.requests if r.get("method") != "GET"]
+    err = capsys.readouterr().err
+    assert status == 0
+    assert "skips yaw(s) 120" in err
+    assert "11 views" in err
+    assert len(posts) == 2  # the panorama's decision and the step's
+    images = [p for p in posts[0]["body"]["messages"][-1]["content"] if p["type"] == "image_url"]
+    assert len(images) == 11
+    assert body.base.rotations == body.base.translations == []
+    assert _FakeRealSense.started_with == [{"height_m": 1.25, "pitch_deg": 0.0, "fps": 15}]
+
+
+def test_the_robot_command_checks_the_model_before_opening_hardware(monkeypatch, capsys):
+    """No model configured: one line, and neither the robot nor the camera is opened."""
+    from fastsmartway import cli
+    from fastsmartway.robots import realsense, stretch
+
+    def untouchable(*args, **kwargs):
+        raise AssertionError("hardware opened before the MLLM was checked")
+
+    monkeypatch.delenv("FASTSMARTWAY_MODEL", raising=False)
+    monkeypatch.setattr(stretch, "open_stretch", untouchable)
+    monkeypatch.setattr(realsense, "RealSenseCamera", untouchable)
+    assert cli.main(["stretch", "Go to the door.", "--dry-run"]) == 2
+    assert "a real robot needs a real MLLM" in capsys.readouterr().err
+
+
+def test_head_reachable_yaws_follow_the_pan_range_and_sign():
+    body = FakeStretch()
+    robot = StretchRobot(body, camera(body))
+    assert robot.head_reachable([30.0 * i for i in range(12)])[1] == [120.0]
+    flipped = StretchRobot(body, camera(body), pan_sign=-1.0)  # the range mirrors
+    assert flipped.head_reachable([30.0 * i for i in range(12)])[1] == [240.0]

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
+import math
 import os
 import sys
 import zlib
@@ -250,6 +252,10 @@ def _robot_parsers(commands: Any) -> None:
     st.add_argument("--pan-sign", type=float, default=1.0, choices=(1.0, -1.0),
                     help="+1 when a positive head_pan looks left")  # fmt: skip
     st.add_argument("--out", default="fastsmartway-stretch", help="trace folder")
+    st.add_argument("--panorama-yaws", type=_yaw_list, default=None, metavar="DEG,DEG,...",
+                    help="the panorama's yaws, degrees CCW (default: 0,30,...,330; a dry run "
+                    "keeps those the head can pan to and says which it skipped)")  # fmt: skip
+    st.add_argument("--fps", type=int, default=15, help="the RealSense streams' frame rate")
     _mllm_flags(st)
     _agent_flags(st)
 
@@ -649,33 +655,76 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
     return episodes, factory, NavigatorFactory(choice, config, openai), choice, openai
 
 
+def _yaw_list(text: str) -> tuple[float, ...]:
+    """``--panorama-yaws``: comma-separated finite degrees."""
+    try:
+        yaws = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated degrees such as 0,30,60, got {text!r}"
+        ) from None
+    if not yaws or not all(math.isfinite(y) for y in yaws):
+        raise argparse.ArgumentTypeError(f"expected finite degrees, got {text!r}")
+    return yaws
+
+
+def _robot_mllm(args: argparse.Namespace) -> dict[str, Any]:
+    """The client settings of a real robot's MLLM, checked before any hardware is opened."""
+    if args.mllm not in ("auto", "openai") or (
+        args.mllm == "auto" and not (os.environ.get("FASTSMARTWAY_MODEL") or args.model)
+    ):
+        raise CommandError(
+            "a real robot needs a real MLLM: set FASTSMARTWAY_MODEL (and OPENAI_API_KEY / "
+            "OPENAI_BASE_URL) or pass --mllm openai --model NAME"
+        )
+    args.mllm = "openai"
+    return _choose_mllm(args)[1]
+
+
+def _dry_run_panorama(config: Any, robot: Any) -> Any:
+    """A dry run never turns the base: its panorama keeps the yaws the head can pan to, and
+    says on stderr which it skipped (docs/robots.md)."""
+    reachable, skipped = robot.head_reachable(config.panorama_yaws_deg)
+    if not reachable:
+        raise CommandError(
+            f"--dry-run: no panorama yaw of {list(config.panorama_yaws_deg)} is within the "
+            f"head's pan range {robot.pan_limits_deg()}"
+        )
+    if skipped:
+        low, high = robot.pan_limits_deg()
+        print(
+            f"fastsmartway: dry run: the panorama skips yaw(s) {', '.join(f'{y:g}' for y in skipped)} "
+            f"(beyond the head's pan range {low:g}..{high:g} degrees; a dry run does not turn the "
+            f"base): {len(reachable)} views",
+            file=sys.stderr,
+        )
+    return dataclasses.replace(config, panorama_yaws_deg=tuple(reachable))
+
+
 def _stretch(args: argparse.Namespace) -> int:
+    from .client import OpenAIChat
     from .navigator import Navigator
     from .robots.realsense import RealSenseCamera
     from .robots.stretch import StretchRobot, open_stretch
 
     config = _config(args)
+    if args.panorama_yaws is not None:
+        config = dataclasses.replace(config, panorama_yaws_deg=args.panorama_yaws)
+    openai = _robot_mllm(args)  # a configuration error is found before the robot is touched
     out = _out_folder(args.out)
-    camera = RealSenseCamera(height_m=args.height, pitch_deg=args.tilt)  # the SDK, or one line
+    camera = RealSenseCamera(height_m=args.height, pitch_deg=args.tilt, fps=args.fps)
     body = open_stretch()  # stretch_body on the robot, or one line saying how to install it
     pipeline = camera.rs.pipeline()
-    try:
-        pipeline.start()
-    except RuntimeError as err:
-        raise CommandError(f"the RealSense camera does not start: {err}") from err
+    camera.start(pipeline)  # depth and colour 640x480 at --fps, or one line naming the mode
     try:
         robot = StretchRobot(body, lambda yaw: camera.capture(pipeline, yaw), pan_sign=args.pan_sign,
-                             tilt_deg=args.tilt, dry_run=args.dry_run)  # fmt: skip
-        choice, openai = _choose_mllm(args)
-        if choice != "openai":
-            raise CommandError(
-                "a real robot needs a real MLLM: set FASTSMARTWAY_MODEL (or --mllm openai)"
+                             tilt_deg=args.tilt, dry_run=args.dry_run, frame_rate_hz=args.fps)  # fmt: skip
+        if args.dry_run:
+            config = _dry_run_panorama(config, robot)
+        with OpenAIChat.from_env(**openai) as chat:
+            result = Navigator(chat, robot, robot, config=config, trace_dir=out).run(
+                args.instruction
             )
-        from .client import OpenAIChat
-
-        navigator = Navigator(OpenAIChat.from_env(**openai), robot, robot, config=config,
-                              trace_dir=out)  # fmt: skip
-        result = navigator.run(args.instruction)
         for record in result.records:
             t = record.timings
             print(f"[step {record.index}] {record.phase}: perception {t.perception:.2f} s, "

@@ -129,16 +129,18 @@ class StretchRobot:
         self.body.base.wait_until_at_setpoint(timeout=self.timeout_s)
 
     def pan_limits_deg(self) -> tuple[float, float]:
-        """The head's pan range, from the joint's own soft motion limits (stretch_body's
-        ``get_soft_motion_limits()``, radians), else :data:`PAN_LIMITS_DEG`."""
+        """The head's pan range as yaws (CCW, degrees; ``pan_sign`` applied), from the joint's
+        own soft motion limits (stretch_body's ``get_soft_motion_limits()``, radians), else
+        :data:`PAN_LIMITS_DEG`."""
         joint = self.body.head.get_joint("head_pan")
         limits = getattr(joint, "get_soft_motion_limits", None)
+        ends_deg = PAN_LIMITS_DEG
         if callable(limits):
             low, high = limits()
             if low is not None and high is not None:
-                ends = sorted(self.pan_sign * math.degrees(float(x)) for x in (low, high))
-                return ends[0], ends[1]
-        return PAN_LIMITS_DEG
+                ends_deg = (math.degrees(float(low)), math.degrees(float(high)))
+        ends = sorted(self.pan_sign * x for x in ends_deg)
+        return ends[0], ends[1]
 
     def braking_m(self) -> float:
         """The base's braking distance at its configured speed and acceleration,
@@ -162,10 +164,19 @@ class StretchRobot:
     def _head_pan_for(self, yaw_deg: float) -> float | None:
         """The head pan (degrees) that looks along ``yaw_deg``, or None beyond the pan range."""
         low, high = self.pan_limits_deg()
-        for pan in (wrap_deg(yaw_deg), wrap_deg(yaw_deg) - 360.0):
+        for pan in (wrap_deg(yaw_deg), wrap_deg(yaw_deg) - 360.0, wrap_deg(yaw_deg) + 360.0):
             if low <= pan <= high:
                 return pan
         return None
+
+    def head_reachable(self, yaws_deg: Sequence[float]) -> tuple[list[float], list[float]]:
+        """``yaws_deg`` split into those the head alone can look along (within its pan range)
+        and those it cannot (a panorama turns the base for them; a dry run skips them)."""
+        reachable: list[float] = []
+        beyond: list[float] = []
+        for yaw in yaws_deg:
+            (reachable if self._head_pan_for(float(yaw)) is not None else beyond).append(float(yaw))
+        return reachable, beyond
 
     def observe(self, yaws_deg: Sequence[float]) -> list[View]:
         """Views at ``yaws_deg`` (CCW from the base's heading).
