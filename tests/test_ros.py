@@ -165,3 +165,103 @@ def test_describe_bag_on_the_command_line(tmp_path):
 
     with Image.open(tmp_path / "plot.png") as image:
         assert image.size == (720, 360)
+
+
+DEPTH_TOPIC, INFO_TOPIC = "/camera/depth/image_rect_raw", "/camera/depth/camera_info"
+
+
+def _write_custom_bag(path, messages):
+    """A bag of ``messages``: (topic, msgtype, message) each, written in order."""
+    with Writer(path, version=9) as writer:
+        connections = {}
+        for i, (topic, msgtype, msg) in enumerate(messages):
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=TYPES)
+            writer.write(connections[topic], 10**9 + i, TYPES.serialize_cdr(msg, msgtype))
+
+
+def _compressed():
+    CompressedImage = TYPES.types["sensor_msgs/msg/CompressedImage"]
+    return CompressedImage(header=_header(0), format="png", data=np.zeros(4, np.uint8))
+
+
+def _bag_cases(tmp_path):
+    wall = scenes.render(WALL, CAMERA)
+    image, info = "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo"
+    other = Intrinsics.from_hfov(32, 24, 90.0)
+    return {
+        "compressed depth": ([(INFO_TOPIC, info, info_msg()),
+                              (DEPTH_TOPIC, "sensor_msgs/msg/CompressedImage", _compressed())],
+                             rf"{DEPTH_TOPIC} carries sensor_msgs/msg/CompressedImage; expected sensor_msgs/msg/Image"),
+        "image on the info topic": ([(INFO_TOPIC, image, depth_msg(wall)), (DEPTH_TOPIC, image, depth_msg(wall))],
+                                    rf"{INFO_TOPIC} carries sensor_msgs/msg/Image; expected sensor_msgs/msg/CameraInfo"),
+        "encoding": ([(INFO_TOPIC, info, info_msg()), (DEPTH_TOPIC, image, _with_encoding(depth_msg(wall), "8UC3"))],
+                     rf"{DEPTH_TOPIC} at \d+ ns: sensor_msgs/Image: depth encoding '8UC3'"),
+        "size": ([(INFO_TOPIC, info, info_msg(other)), (DEPTH_TOPIC, image, depth_msg(wall))],
+                 rf"{DEPTH_TOPIC} at \d+ ns: a 64x48 depth image, but the CameraInfo on {INFO_TOPIC} is 32x24"),
+    }  # fmt: skip
+
+
+def _with_encoding(msg, encoding):
+    import dataclasses
+
+    return dataclasses.replace(msg, encoding=encoding)
+
+
+@pytest.mark.parametrize(
+    "case", ["compressed depth", "image on the info topic", "encoding", "size"]
+)
+def test_every_bag_problem_is_one_line_naming_the_bag_and_topic(tmp_path, capsys, case):
+    """Message types are checked before reading; conversions name the bag, topic and time; the
+    command line prints one line and exits 2 (these were tracebacks, or lines naming neither)."""
+    from fastsmartway import cli
+
+    messages, problem = _bag_cases(tmp_path)[case]
+    bag = tmp_path / "bag"
+    _write_custom_bag(bag, messages)
+    with pytest.raises(InvalidInputError, match=problem) as caught:
+        list(read_depth_bag(bag, DEPTH_TOPIC, INFO_TOPIC))
+    assert str(caught.value).startswith(str(bag))
+    assert cli.main(["describe", "--bag", str(bag), "--depth-topic", DEPTH_TOPIC,
+                     "--info-topic", INFO_TOPIC]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert str(bag) in err[0]
+
+
+def test_a_corrupt_sqlite_bag_is_a_dataset_error_naming_it(tmp_path, capsys):
+    """Pages overwritten with noise, one 4 KB block at a time across the file: wherever the
+    damage is found (opening, reading: apsw's CorruptError, deserialising), it is one
+    DatasetError naming the bag (reading errors were tracebacks); the command line prints one
+    line and exits 2."""
+    import random
+
+    from fastsmartway import DatasetError, cli
+
+    bag = tmp_path / "bag"
+    write_bag(bag, [scenes.render(WALL, CAMERA)] * 40)
+    (database,) = bag.glob("*.db3")
+    original = database.read_bytes()
+    noise = random.Random(0)
+    found = {"open": 0, "read": 0}
+    problems, last_broken = [], None
+    for offset in range(4096, len(original) - 4096, 2048 + 50):
+        raw = bytearray(original)
+        raw[offset : offset + 4096] = noise.randbytes(4096)
+        database.write_bytes(bytes(raw))
+        try:
+            list(read_depth_bag(bag, DEPTH_TOPIC, INFO_TOPIC))
+        except DatasetError as err:
+            problems.append(str(err))
+            last_broken = bytes(raw)
+    assert all(problem.startswith(f"{bag}: ") for problem in problems)
+    for problem in problems:
+        found["open" if "not a readable" in problem else "read"] += 1
+    assert found["open"] > 0
+    assert found["read"] > 0  # damage found only while reading messages is covered too
+    database.write_bytes(last_broken)
+    assert cli.main(["describe", "--bag", str(bag), "--depth-topic", DEPTH_TOPIC,
+                     "--info-topic", INFO_TOPIC]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert str(bag) in err[0]

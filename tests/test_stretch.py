@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import typing
 
 import pytest
 
@@ -190,10 +191,9 @@ def test_without_stretch_body_the_error_says_how_to_install():
 
 def test_the_stretch_command_without_the_robot_fails_in_one_line():
     """`fastsmartway stretch --dry-run` on a machine without stretch_body: status 2, one line."""
+    import os
     import subprocess
     import sys
-
-    import os
 
     env = {**os.environ, "FASTSMARTWAY_MODEL": "m", "OPENAI_BASE_URL": "http://127.0.0.1:9/v1"}
     done = subprocess.run([sys.executable, "-m", "fastsmartway.cli", "stretch", "Go to the door.",
@@ -209,7 +209,7 @@ class _FakeRealSense:
     """The CLI's camera: the head camera above over an RealSense-like pipeline surface."""
 
     body: FakeStretch | None = None
-    started_with: list = []
+    started_with: typing.ClassVar[list] = []
 
     def __init__(self, **kwargs):
         self.kwargs = kwargs

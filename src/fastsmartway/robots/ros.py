@@ -12,6 +12,7 @@ the package (``rclpy`` cannot be installed here); one would be a thin layer over
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -150,6 +151,9 @@ def move_to_twists(
     return segments
 
 
+_IMAGE, _INFO = "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo"
+
+
 def read_depth_bag(
     path: str | Path,
     depth_topic: str,
@@ -164,9 +168,17 @@ def read_depth_bag(
     Yields ``(timestamp_ns, View)`` for every depth message after the first
     ``CameraInfo`` on ``info_topic`` (the latest one applies to each image).
 
+    Every error is one line naming the bag and the topic (docs/failures.md): the topics'
+    message types are checked before any message is read (``sensor_msgs/msg/Image`` for
+    depth, uncompressed; ``sensor_msgs/msg/CameraInfo``), and each image against the size of
+    the CameraInfo that applies.
+
     Raises:
-        InvalidInputError: ``rosbags`` is missing (the extra), or a topic is not in the bag.
-        DatasetError: the bag cannot be read.
+        InvalidInputError: ``rosbags`` is missing (the extra); a topic is not in the bag or
+            carries another message type; an image of an unsupported encoding, or of another
+            size than its CameraInfo.
+        DatasetError: the bag cannot be opened or read (rosbags' own errors, a corrupt
+            database), or a message does not deserialise.
     """
     try:
         from rosbags.highlevel import AnyReader
@@ -181,25 +193,76 @@ def read_depth_bag(
         reader = AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except Exception as err:  # rosbags raises its own error types for a bad bag
-        raise DatasetError(f"{path}: not a readable rosbag2 / MCAP recording: {err}") from err
+        raise DatasetError(
+            f"{path}: not a readable rosbag2 / MCAP recording: {type(err).__name__}: {err}"
+        ) from err
     try:
-        topics = {c.topic for c in reader.connections}
-        for topic in (depth_topic, info_topic):
-            if topic not in topics:
-                raise InvalidInputError(
-                    f"{path}: no topic {topic!r}; the bag has {', '.join(sorted(topics))}"
-                )
-        wanted = [c for c in reader.connections if c.topic in (depth_topic, info_topic)]
+        wanted = _bag_connections(path, reader, ((depth_topic, _IMAGE), (info_topic, _INFO)))
         intrinsics: Intrinsics | None = None
-        for connection, timestamp, raw in reader.messages(connections=wanted):
-            msg = reader.deserialize(raw, connection.msgtype)
-            if connection.topic == info_topic:
-                intrinsics = camera_info_to_intrinsics(msg)
-                continue
-            if intrinsics is None:
-                continue
-            depth, scale = depth_image_to_array(msg)
+        for topic, timestamp, msg in _bag_messages(path, reader, wanted):
+            where = f"{path}: {topic} at {timestamp} ns"
+            try:
+                if topic == info_topic:
+                    intrinsics = camera_info_to_intrinsics(msg)
+                    continue
+                if intrinsics is None:
+                    continue
+                depth, scale = depth_image_to_array(msg)
+            except InvalidInputError as err:
+                raise InvalidInputError(f"{where}: {err}") from err
+            if depth.shape != (intrinsics.height, intrinsics.width):
+                raise InvalidInputError(
+                    f"{where}: a {depth.shape[1]}x{depth.shape[0]} depth image, but the "
+                    f"CameraInfo on {info_topic} is {intrinsics.width}x{intrinsics.height}: "
+                    "expected the info topic of this image (the same size)"
+                )
             yield int(timestamp), View(depth=depth, intrinsics=intrinsics, yaw_deg=yaw_deg,
                                        height_m=height_m, pitch_deg=pitch_deg, depth_scale=scale)  # fmt: skip
     finally:
-        reader.close()
+        with contextlib.suppress(Exception):  # a reader that failed mid-read closes as it can
+            reader.close()
+
+
+def _bag_connections(path: str | Path, reader: Any, topics: Any) -> list[Any]:
+    """The connections of ``topics`` ((topic, message type) pairs), each checked to exist and
+    to carry that type."""
+    present = {c.topic: c.msgtype for c in reader.connections}
+    for topic, msgtype in topics:
+        if topic not in present:
+            raise InvalidInputError(
+                f"{path}: no topic {topic!r}; the bag has {', '.join(sorted(present))}"
+            )
+        if present[topic] != msgtype:
+            raise InvalidInputError(
+                f"{path}: topic {topic} carries {present[topic]}; expected {msgtype}"
+                + (" (uncompressed depth)" if msgtype == _IMAGE else "")
+            )
+    names = {topic for topic, _ in topics}
+    return [c for c in reader.connections if c.topic in names]
+
+
+def _bag_messages(
+    path: str | Path, reader: Any, wanted: list[Any]
+) -> Iterator[tuple[str, int, Any]]:
+    """(topic, timestamp, message) of ``wanted``; a read or deserialisation error, whatever
+    rosbags or its database raises, is one DatasetError naming the bag and the topic(s)."""
+    from ..errors import DatasetError
+
+    topics = ", ".join(sorted({c.topic for c in wanted}))
+    messages = reader.messages(connections=wanted)
+    while True:
+        try:
+            item = next(messages, None)
+        except Exception as err:  # sqlite3/apsw, MCAP and rosbags errors alike
+            raise DatasetError(f"{path}: reading {topics}: {type(err).__name__}: {err}") from err
+        if item is None:
+            return
+        connection, timestamp, raw = item
+        try:
+            msg = reader.deserialize(raw, connection.msgtype)
+        except Exception as err:
+            raise DatasetError(
+                f"{path}: {connection.topic} at {timestamp} ns: a {connection.msgtype} that "
+                f"does not deserialise: {type(err).__name__}: {err}"
+            ) from err
+        yield connection.topic, int(timestamp), msg
