@@ -71,14 +71,14 @@ def label(yaw_deg: float) -> str:
 
 
 def sentence(direction_label: str, distance, config: DescriberConfig) -> tuple[str, str]:
-    """(status, sentence) for one direction; the status is read off the printed number."""
+    """(status, sentence) for one direction; the status is the raw mean's against the
+    thresholds (the paper's), the number printed rounded."""
     if distance is None or np.isnan(distance):
         return "no_data", f"If you {direction_label}, no depth data is available."
     printed = f"{distance:.{config.decimals}f}"
-    shown = float(printed)
-    if shown < config.close_m:
+    if distance < config.close_m:
         return "very_close", f"If you {direction_label}, there is a very close obstacle."
-    if shown < config.mid_m:
+    if distance < config.mid_m:
         return "obstacle", f"If you {direction_label}, obstacle appears at {printed} meters."
     return (
         "clear",
@@ -120,9 +120,13 @@ def panorama(views, config: DescriberConfig):
     out = []
     for view in views:
         azimuth, distance = column_values(view, config)
-        keep = (
-            np.abs(wrap_deg(azimuth - view.yaw_deg)) <= config.panorama_half_width_deg
-        ) & ~np.isnan(distance)
+        if config.panorama_half_width_deg is not None:
+            half = config.panorama_half_width_deg
+        else:  # the central fraction of the width, as the off-axis angle of its edge column
+            k = view.intrinsics
+            half = math.degrees(math.atan2(config.panorama_crop_fraction * k.width / 2 / k.fx,
+                                           math.cos(math.radians(view.pitch_deg)))) + 1e-6  # fmt: skip
+        keep = (np.abs(wrap_deg(azimuth - view.yaw_deg)) <= half) & ~np.isnan(distance)
         values = distance[keep]
         if values.size:
             out.append((label(view.yaw_deg), float(values.mean()), float(values.min())))

@@ -109,7 +109,7 @@ def test_describe_npy_and_png(tmp_path):
     scaled = run("describe", str(png), "--depth-scale", "0.001", "--panorama")
     assert scaled.returncode == 0, scaled.stderr
     rx = (np.arange(32) - 15.5) / 16.0  # from_hfov(32, 32, 90): fx = 16, cx = 15.5
-    central = np.abs(np.degrees(np.arctan(rx))) <= 22.5
+    central = slice(8, 24)  # the central half of the width: columns [8, 24) of 32
     expected = float(np.mean(1.5 * np.sqrt(1 + rx[central] ** 2)))  # a flat wall 1.5 m ahead
     assert scaled.stdout.strip() == f"If you go forward, obstacle appears at {expected:.1f} meters."
 

@@ -172,7 +172,7 @@ def test_room_panorama():
     assert labels[11] == "turn right 30 degrees"
     for direction, yaw in zip(description.directions, yaws, strict=True):
         az = scenes.column_azimuths_deg(K256, yaw)
-        central = az[np.abs(az - yaw) <= 22.5]
+        central = az[64:192]  # the paper's crop: columns [64, 192) of 256
         hits = np.min([scenes.ray_box_2d(central, wall) for wall in walls], axis=0)
         assert direction.distance_m == pytest.approx(float(hits.mean()), rel=1e-4)
 

@@ -13,16 +13,17 @@ from fastsmartway import DescriberConfig, direction_label, spatial_sentence
         (0.0, "very_close", "If you go forward, there is a very close obstacle."),
         (0.44, "very_close", "If you go forward, there is a very close obstacle."),
         (0.449, "very_close", "If you go forward, there is a very close obstacle."),
+        (0.45, "very_close", "If you go forward, there is a very close obstacle."),
         (
-            0.45,
-            "obstacle",
-            "If you go forward, obstacle appears at 0.5 meters.",
-        ),  # 0.45 is 0.4500...01
-        (0.46, "obstacle", "If you go forward, obstacle appears at 0.5 meters."),
+            0.46,
+            "very_close",
+            "If you go forward, there is a very close obstacle.",
+        ),  # the paper's rule
+        (0.4999, "very_close", "If you go forward, there is a very close obstacle."),
         (0.5, "obstacle", "If you go forward, obstacle appears at 0.5 meters."),
         (2.345, "obstacle", "If you go forward, obstacle appears at 2.3 meters."),
         (3.94, "obstacle", "If you go forward, obstacle appears at 3.9 meters."),
-        (3.96, "clear", "If you go forward, path is clear for moving forward in 4.0 meters."),
+        (3.96, "obstacle", "If you go forward, obstacle appears at 4.0 meters."),  # raw 3.96 < 4
         (4.0, "clear", "If you go forward, path is clear for moving forward in 4.0 meters."),
         (10.0, "clear", "If you go forward, path is clear for moving forward in 10.0 meters."),
         (None, "no_data", "If you go forward, no depth data is available."),
@@ -30,7 +31,8 @@ from fastsmartway import DescriberConfig, direction_label, spatial_sentence
     ],
 )
 def test_sentence_for_each_status_and_boundary(distance, status, sentence):
-    """The status is read off the printed number, so the sentence never contradicts itself."""
+    """The status is the raw mean's against d_close = 0.5 and d_mid = 4 (the paper's rule), the
+    number printed rounded: 0.46 is very close, 3.96 an obstacle "at 4.0 meters"."""
     assert spatial_sentence("go forward", distance) == (status, sentence)
 
 

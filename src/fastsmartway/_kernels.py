@@ -256,7 +256,7 @@ def _means(sums, counts, mins):
 def panorama_bins(distance, offset, starts, half_width):
     """Mean and minimum column distance of each view (view ``i``'s columns are
     ``starts[i]:starts[i + 1]`` of :func:`scan_columns`), over its columns within
-    ``half_width`` of the view's yaw; NaN where none has data."""
+    ``half_width[i]`` (radians) of the view's yaw; NaN where none has data."""
     n_views = starts.shape[0] - 1
     sums = np.zeros(n_views, np.float64)
     counts = np.zeros(n_views, np.int64)
@@ -264,7 +264,7 @@ def panorama_bins(distance, offset, starts, half_width):
     for i in range(n_views):
         for u in range(starts[i], starts[i + 1]):
             value = distance[u]
-            if math.isnan(value) or abs(offset[u]) > half_width:
+            if math.isnan(value) or abs(offset[u]) > half_width[i]:
                 continue
             sums[i] += value
             counts[i] += 1

@@ -36,6 +36,7 @@ __all__ = [
     "direction_label",
     "frontal_description",
     "panorama_description",
+    "panorama_half_width_deg",
     "scan_views",
     "spatial_sentence",
     "warm_kernels",
@@ -62,8 +63,12 @@ class DescriberConfig:
         frontal_bins: number of equal bins over that span.
         frontal_crop_deg: each frontal view contributes only the columns
             within this many degrees of its own yaw (the paper's centre crop).
-        panorama_half_width_deg: each panorama view is summarised over its
-            columns within this many degrees of its yaw.
+        panorama_crop_fraction: each panorama view is summarised over the
+            central fraction of its width (the paper: columns [64, 192] of 256, the
+            central half: 0.5, +-26.57 degrees at a 90-degree field of view); as a
+            fraction, other resolutions and fields of view follow.
+        panorama_half_width_deg: instead of the fraction, the columns within this
+            many degrees of the view's yaw (None: from the fraction).
         decimals: digits printed after the point in the sentences.
 
     Raises:
@@ -79,7 +84,8 @@ class DescriberConfig:
     frontal_span_deg: float = 60.0
     frontal_bins: int = 5
     frontal_crop_deg: float = 30.0
-    panorama_half_width_deg: float = 22.5
+    panorama_crop_fraction: float = 0.5
+    panorama_half_width_deg: float | None = None
     decimals: int = 1
     _scan_args: tuple[bool, float, float, float] = field(
         init=False, repr=False, compare=False, default=(True, 0.0, 0.0, 0.0)
@@ -92,10 +98,13 @@ class DescriberConfig:
     def __post_init__(self) -> None:
         floats = (
             "close_m", "mid_m", "min_obstacle_height_m", "max_obstacle_height_m",
-            "max_range_m", "frontal_span_deg", "frontal_crop_deg", "panorama_half_width_deg",
+            "max_range_m", "frontal_span_deg", "frontal_crop_deg", "panorama_crop_fraction",
         )  # fmt: skip
         for name in floats:
             object.__setattr__(self, name, finite(f"DescriberConfig.{name}", getattr(self, name)))
+        if self.panorama_half_width_deg is not None:
+            half = finite("DescriberConfig.panorama_half_width_deg", self.panorama_half_width_deg)
+            object.__setattr__(self, "panorama_half_width_deg", half)
         checks = (
             (self.close_m >= 0.0, "close_m", "a distance >= 0"),
             (self.mid_m > self.close_m, "mid_m", f"a distance > close_m ({self.close_m})"),
@@ -108,9 +117,14 @@ class DescriberConfig:
             (0.0 < self.frontal_span_deg <= 180.0, "frontal_span_deg", "an angle in (0, 180]"),
             (0.0 < self.frontal_crop_deg <= 180.0, "frontal_crop_deg", "an angle in (0, 180]"),
             (
-                0.0 < self.panorama_half_width_deg <= 180.0,
+                0.0 < self.panorama_crop_fraction <= 1.0,
+                "panorama_crop_fraction",
+                "a fraction of the width in (0, 1]",
+            ),
+            (
+                self.panorama_half_width_deg is None or 0.0 < self.panorama_half_width_deg <= 180.0,
                 "panorama_half_width_deg",
-                "an angle in (0, 180]",
+                "an angle in (0, 180] or None",
             ),
         )
         for ok, name, expected in checks:
@@ -150,7 +164,8 @@ class Direction(NamedTuple):
             clearance a safety check should use); None when no data.
         azimuth_range_deg: ``(low, high)`` azimuths the value was taken over.
         status: ``"very_close"``, ``"obstacle"``, ``"clear"`` or ``"no_data"``,
-            decided on the distance as printed (rounded to ``decimals``).
+            decided on the mean itself against the thresholds, as the paper does
+            (the printed number is rounded to ``decimals``).
         sentence: the sentence for the prompt.
     """
 
@@ -239,10 +254,11 @@ def spatial_sentence(
 ) -> tuple[Status, str]:
     """The status and sentence for one direction (``docs/design.md``, "Sentences").
 
-    The distance is printed with ``config.decimals`` digits and the status is
-    decided on the printed number, so a sentence never contradicts itself
-    (3.96 m prints as 4.0 and therefore reads "path is clear"). None or NaN
-    means no data.
+    The status is decided on the distance itself against ``close_m`` and
+    ``mid_m``, as the paper's d_close and d_mid are (docs/describer.md); the
+    distance is printed with ``config.decimals`` digits, so 3.96 m reads
+    "obstacle appears at 4.0 meters" and 0.46 m "a very close obstacle". None
+    or NaN means no data.
 
     >>> spatial_sentence("go forward", 2.34)
     ('obstacle', 'If you go forward, obstacle appears at 2.3 meters.')
@@ -254,15 +270,14 @@ def spatial_sentence(
     if distance_m is None or math.isnan(distance_m):
         return "no_data", f"If you {label}, no depth data is available."
     printed = format(distance_m, config._number_format)
-    shown = float(printed)
-    if shown < config.close_m:
+    if distance_m < config.close_m:
         return "very_close", f"If you {label}, there is a very close obstacle."
-    if shown < config.mid_m:
+    if distance_m < config.mid_m:
         return "obstacle", f"If you {label}, obstacle appears at {printed} meters."
     return "clear", f"If you {label}, path is clear for moving forward in {printed} meters."
 
 
-_SENTENCES: dict[tuple[str, str, float, float], tuple[Status, str]] = {}
+_SENTENCES: dict[tuple[str, str, bool, bool], tuple[Status, str]] = {}
 
 
 def _direction(
@@ -274,14 +289,14 @@ def _direction(
     config: DescriberConfig,
 ) -> Direction:
     # the hot path of spatial_sentence: the sentence depends only on the label, the printed
-    # number and the thresholds, so it is built once per combination
+    # number and which side of each threshold the mean lies, so it is built once per combination
     if mean != mean:  # NaN: no column had data
         status, sentence = spatial_sentence(label, None, config)
         return tuple.__new__(
             Direction, (yaw_deg, label, None, None, azimuth_range, status, sentence)
         )
     printed = format(mean, config._number_format)
-    key = (label, printed, config.close_m, config.mid_m)
+    key = (label, printed, mean < config.close_m, mean < config.mid_m)
     cached = _SENTENCES.get(key)
     if cached is None:
         cached = spatial_sentence(label, mean, config)
@@ -506,19 +521,39 @@ def describe_panorama(
     return panorama_description(scan_views(views, config))
 
 
+def panorama_half_width_deg(view: View, config: DescriberConfig) -> float:
+    """How far off its axis a panorama view's columns count, degrees: ``config``'s
+    ``panorama_half_width_deg`` when set, else the off-axis angle of the edge of the central
+    ``panorama_crop_fraction`` of the width, ``atan2(fraction * W / 2 / fx, cos pitch)`` (the
+    paper's columns [64, 192] of a 256-wide 90-degree view: 26.57). A column exactly on the
+    edge counts (the angle is widened by :data:`EDGE_TOLERANCE_DEG`, so float rounding of a
+    column's angle cannot decide it)."""
+    if config.panorama_half_width_deg is not None:
+        return config.panorama_half_width_deg
+    k = view.intrinsics
+    edge = config.panorama_crop_fraction * k.width / 2.0 / k.fx
+    angle = math.degrees(math.atan2(edge, math.cos(math.radians(view.pitch_deg))))
+    return angle + EDGE_TOLERANCE_DEG
+
+
+EDGE_TOLERANCE_DEG = 1e-6
+"""How far beyond the crop's edge a column still counts, degrees."""
+
+
 def panorama_description(scan: ViewsScan) -> SpatialDescription:
     """:func:`describe_panorama` of views already scanned."""
     config = scan.config
     views = scan.views
-    half = config.panorama_half_width_deg
+    halves = [panorama_half_width_deg(view, config) for view in views]
     means, mins = _kernels.panorama_bins(
-        scan.distance_m, scan.offset_rad, scan.starts, math.radians(half)
+        scan.distance_m, scan.offset_rad, scan.starts, np.radians(np.asarray(halves, np.float64))
     )
     mean_list = means.tolist()
     min_list = mins.tolist()
     directions = []
     for i, view in enumerate(views):
         yaw = wrap_deg(view.yaw_deg)
+        half = halves[i]
         directions.append(
             _direction(
                 yaw,
