@@ -531,6 +531,8 @@ def panorama_half_width_deg(view: View, config: DescriberConfig) -> float:
     if config.panorama_half_width_deg is not None:
         return config.panorama_half_width_deg
     k = view.intrinsics
+    if k is None:
+        raise InvalidInputError("a panorama view needs its depth and Intrinsics, got None")
     edge = config.panorama_crop_fraction * k.width / 2.0 / k.fx
     angle = math.degrees(math.atan2(edge, math.cos(math.radians(view.pitch_deg))))
     return angle + EDGE_TOLERANCE_DEG
