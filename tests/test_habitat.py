@@ -109,10 +109,12 @@ def test_scene_resolution_and_its_errors(scenes, tmp_path):
 
 
 def test_in_process_environment_views_motion_and_dense_path(scenes):
-    """Views in metres at the asked yaws; forward in 0.25 m steps with the remainder last; every
-    position recorded."""
+    """Views in metres at the asked yaws; forward in 0.25 m steps with the remainder last (under
+    forward_remainder="execute"); every position recorded."""
+    from fastsmartway.habitat import HabitatConfig
+
     episode = r2r_episodes((5,))[0]
-    env = HabitatEnvironment(SimulatorBackend(), scenes)
+    env = HabitatEnvironment(SimulatorBackend(), scenes, HabitatConfig(forward_remainder="execute"))
     env.reset(episode)
     views = env.observe([30.0, 0.0, -30.0])
     assert [v.yaw_deg for v in views] == [30.0, 0.0, -30.0]

@@ -47,7 +47,12 @@ class AgentConfig:
 
     Attributes:
         describer: the spatial describer's settings.
-        fpbr: Future-Past Bidirectional Reasoning (Prediction + past recall).
+        fpbr: Future-Past Bidirectional Reasoning (its reasoning steps: predict what each
+            action would show, analyse the last action against what is seen now).
+        fpbr_prediction: with ``fpbr``, its carried form: the step's reply has a
+            "Prediction" and the next step shows it as "Previous Prediction". False: the
+            paper-literal FPBR, whose step output has no Prediction key and whose inputs no
+            Previous Prediction (``docs/evaluation.md``).
         disambiguation: the Confuse field and the panorama it triggers.
         max_steps: decisions per episode; then the episode ends without Stop.
         max_disambiguations: Confuse=true honoured at most this often per episode.
@@ -83,6 +88,7 @@ class AgentConfig:
 
     describer: DescriberConfig = field(default_factory=DescriberConfig)
     fpbr: bool = True
+    fpbr_prediction: bool = True
     disambiguation: bool = True
     max_steps: int = 20
     max_disambiguations: int = 3
@@ -107,7 +113,7 @@ class AgentConfig:
             raise InvalidInputError(
                 f"AgentConfig.describer: expected a DescriberConfig, got {type(self.describer).__name__}"
             )
-        for name in ("fpbr", "disambiguation", "structured_output"):
+        for name in ("fpbr", "fpbr_prediction", "disambiguation", "structured_output"):
             _checks.boolean(f"AgentConfig.{name}", getattr(self, name))
         for name, low in (
             ("max_steps", 1),
@@ -157,7 +163,13 @@ class AgentConfig:
         """What a reply of ``phase`` is judged against, ``n_images`` images having been shown
         (the reply profile applies where the phase table says it does)."""
         lean = self.reply_profile == "lean" and PHASES[phase].profiled
-        return ReplyRules(n_images, self.options, self.fpbr, self.disambiguation, lean)
+        return ReplyRules(n_images, self.options, self.predicts, self.disambiguation, lean)
+
+    @property
+    def predicts(self) -> bool:
+        """The step asks for a Prediction and shows the previous one: FPBR in its carried form
+        (``fpbr`` and ``fpbr_prediction``)."""
+        return self.fpbr and self.fpbr_prediction
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready settings (for trace headers)."""
@@ -275,6 +287,7 @@ def prompt_context(
     history, the previous decision, the switches of ``c``)."""
     common = {
         "fpbr": c.fpbr,
+        "prediction": c.fpbr_prediction,
         "disambiguation": c.disambiguation,
         "clamped": c.motion_profile == "safe",
     }
@@ -292,7 +305,7 @@ def prompt_context(
         observed_objects=state.observed_objects,
         previous_selected_image=state.previous_selected_image,
         previous_thought=state.previous_thought,
-        previous_prediction=state.previous_prediction if c.fpbr else None,
+        previous_prediction=state.previous_prediction if c.predicts else None,
         options=c.options,
         step_index=state.decisions,  # the paper's t: the initial panorama is t = 0
         profile=c.reply_profile,

@@ -34,6 +34,11 @@ def _agent_flags(parser: argparse.ArgumentParser) -> None:
         "--no-fpbr", action="store_true", help="switch Future-Past Bidirectional Reasoning off"
     )
     parser.add_argument(
+        "--fpbr", choices=("carried", "paper"), default=None,
+        help="FPBR's form: carried (a Prediction key, shown at the next step) or paper (the "
+        "paper's prompt: its reasoning steps only); default paper with --dataset r2r-ce",
+    )  # fmt: skip
+    parser.add_argument(
         "--no-disambiguation", action="store_true", help="switch the Disambiguation module off"
     )
     parser.add_argument(
@@ -61,6 +66,11 @@ def _habitat_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--habitat-backend", help=argparse.SUPPRESS
     )  # module:Class a bridge serves instead of habitat-sim (the tests' stand-in)
+    parser.add_argument(
+        "--forward-remainder", choices=("floor", "execute"), default="floor",
+        help="a Safe Distance not a multiple of 0.25 m: floor it (Open-Nav's high-to-low "
+        "action, default) or execute the rest as one shorter step",
+    )  # fmt: skip
 
 
 def _mllm_flags(parser: argparse.ArgumentParser) -> None:
@@ -126,8 +136,9 @@ def _eval_parser(commands: Any) -> None:
         help="success rule (default vlnce: stop called and NE < 3 m)",
     )
     ev.add_argument(
-        "--dtw", choices=("exact", "fastdtw"), default="exact", help="DTW for nDTW (default exact)"
-    )
+        "--dtw", choices=("exact", "fastdtw"), default=None,
+        help="DTW for nDTW (default: fastdtw, VLN-CE's, with --dataset r2r-ce; else exact)",
+    )  # fmt: skip
     ev.add_argument(
         "--max-cost-usd", type=float, help="stop launching episodes once this much was spent"
     )
@@ -294,13 +305,14 @@ def _warmup(args: argparse.Namespace) -> int:
 def _config(args: argparse.Namespace) -> Any:
     from .agent import AgentConfig
 
+    reproduction = getattr(args, "dataset", None) == "r2r-ce"  # the paper's protocol
     return AgentConfig(
         fpbr=not args.no_fpbr,
+        fpbr_prediction=(args.fpbr or ("paper" if reproduction else "carried")) == "carried",
         disambiguation=not args.no_disambiguation,
         max_steps=args.max_steps,
         # a reproduction of the paper's Table II runs its motion as answered (docs/evaluation.md)
-        motion_profile=args.profile
-        or ("paper" if getattr(args, "dataset", None) == "r2r-ce" else "safe"),
+        motion_profile=args.profile or ("paper" if reproduction else "safe"),
         reply_profile=args.reply,
     )
 
@@ -564,6 +576,8 @@ def _eval(args: argparse.Namespace) -> int:
     from .eval.runner import evaluate
     from .sim import ProceduralEnvironment, procedural_episodes
 
+    if args.dtw is None:  # a reproduction measures nDTW as VLN-CE's measures.py does
+        args.dtw = "fastdtw" if args.dataset == "r2r-ce" else "exact"
     if args.rescore or args.replay:
         return _eval_offline(args)
     if (args.episodes is not None and args.episodes < 1) or args.runs < 1 or args.workers < 1:
@@ -651,7 +665,10 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
             "no MLLM configured for habitat: set FASTSMARTWAY_MODEL (and OPENAI_API_KEY) or "
             "pass --mllm random"
         )
-    factory = HabitatFactory(args.scenes, python=args.habitat_python, backend=args.habitat_backend)
+    from .habitat import HabitatConfig
+
+    factory = HabitatFactory(args.scenes, python=args.habitat_python, backend=args.habitat_backend,
+                             config=HabitatConfig(forward_remainder=args.forward_remainder))  # fmt: skip
     return episodes, factory, NavigatorFactory(choice, config, openai), choice, openai
 
 

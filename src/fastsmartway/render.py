@@ -125,6 +125,7 @@ class InitialContext:
     fpbr: bool = True
     disambiguation: bool = True
     clamped: bool = True
+    prediction: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +139,7 @@ class StepContext:
             the previous decision (None before any).
         observed_objects: object names seen so far in the episode.
         previous_selected_image, previous_thought, previous_prediction: from
-            the previous decision; the prediction is shown only with FPBR.
+            the previous decision; the prediction is shown only with FPBR and ``prediction``.
         options: the offered option letters, a subset of ``"ABCDE"``.
         step_index: 1 for the first frontal step.
         clamped: the robot clamps every forward motion (the ``safe`` motion profile): the
@@ -146,6 +147,9 @@ class StepContext:
         profile: ``"paper"`` (the paper's reply) or ``"lean"``: the same keys,
             a concise Thought and Prediction, and Instruction Progress listing
             only the subgoals whose status changed (``docs/latency.md``).
+        prediction: with FPBR, the carried form (the step asks for a "Prediction" and shows
+            the previous one); False: the paper-literal FPBR, its reasoning steps only, no
+            Prediction key and no Previous Prediction input (``docs/evaluation.md``).
     """
 
     instruction: str
@@ -161,6 +165,7 @@ class StepContext:
     disambiguation: bool = True
     profile: str = "paper"
     clamped: bool = True
+    prediction: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,6 +180,7 @@ class DisambiguationContext:
     disambiguation: bool = True
     previous_thought: str | None = None
     clamped: bool = True
+    prediction: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -423,6 +429,7 @@ class PromptLibrary:
             "n_images": len(items),
             "options": [(letter, ACTION_OPTIONS[letter].meaning) for letter in options],
             "fpbr": bool(context.fpbr),
+            "prediction": bool(context.fpbr) and bool(context.prediction),
             "disambiguation": bool(context.disambiguation),
             "order": self.order,
             "profile": getattr(context, "profile", "paper"),
@@ -463,7 +470,8 @@ class PromptLibrary:
             trajectory_summary=summary,
             instruction_progress=progress,
         )
-        rules = ReplyRules(3, fpbr=bool(context.fpbr), disambiguation=bool(context.disambiguation))
+        rules = ReplyRules(3, fpbr=bool(variables["prediction"]),
+                           disambiguation=bool(context.disambiguation))  # fmt: skip
         return self._phase_prompt(Phase.STEP, variables, context.observation, rules)
 
     def render_disambiguation(self, context: DisambiguationContext) -> Prompt:

@@ -184,40 +184,68 @@ def ndtw(
     *,
     success_distance: float = SUCCESS_DISTANCE_M,
     mode: str = "exact",
+    deduplicate: bool = True,
 ) -> float:
     """nDTW = exp(-DTW(P, R) / (len(R) * success_distance)).
 
     ``path`` (the agent's positions) has consecutive duplicates removed first
-    (turning in place adds none), as VLN-CE does; ``reference`` is the dense
-    ground-truth locations. ``mode`` is the DTW of :func:`dtw`.
+    (turning in place adds none), as VLN-CE does, unless ``deduplicate`` is False (Open-Nav);
+    ``reference`` is the dense ground-truth locations. ``mode`` is the DTW of :func:`dtw`.
     """
-    points = _deduplicated(_points(path, "path"))
+    points = _points(path, "path")
+    if deduplicate:
+        points = _deduplicated(points)
     ref = _points(reference, "reference")
     return float(math.exp(-dtw(points, ref, mode=mode) / (len(ref) * success_distance)))
 
 
 @dataclass(frozen=True, slots=True)
 class SuccessRule:
-    """A success preset: NE threshold, whether stop must be called, and < or <=."""
+    """A protocol's metric rules: NE threshold, whether stop must be called, < or <=, and
+    the rules of nDTW and OSR it implies.
+
+    Attributes:
+        deduplicate: nDTW drops consecutive duplicate positions first (VLN-CE's measures);
+            Open-Nav's evaluation does not.
+        oracle_at: OSR over every position the agent passed (``"path"``, VLN-CE) or only the
+            positions where a decision ended (``"decisions"``, Open-Nav's).
+    """
 
     name: str
     success_distance: float
     require_stop: bool
     inclusive: bool
     source: str
+    deduplicate: bool = True
+    oracle_at: str = "path"
 
     def describe(self) -> str:
         comparison = "<=" if self.inclusive else "<"
         stop = "stop called and " if self.require_stop else ""
-        return f"{self.name}: {stop}NE {comparison} {self.success_distance:g} m ({self.source})"
+        extra = ("" if self.deduplicate else "; nDTW without de-duplication") + (
+            "" if self.oracle_at == "path" else "; OSR at decision endpoints"
+        )
+        return (
+            f"{self.name}: {stop}NE {comparison} {self.success_distance:g} m{extra} ({self.source})"
+        )
 
 
 PROTOCOLS: dict[str, SuccessRule] = {
     rule.name: rule
     for rule in (
         SuccessRule("vlnce", 3.0, True, False, "VLN-CE's measures.py, geodesic NE"),
-        SuccessRule("smartway", 3.0, True, True, "SmartWay's evaluation"),
-        SuccessRule("opennav", 3.0, False, True, "Open-Nav's evaluation: no stop needed"),
+        SuccessRule(
+            "smartway", 3.0, True, True, "SmartWay's evaluation, unverified: no public code"
+        ),
+        SuccessRule(
+            "opennav",
+            3.0,
+            False,
+            True,
+            "Open-Nav's evaluation: no stop needed",
+            deduplicate=False,
+            oracle_at="decisions",
+        ),
         SuccessRule("real_robot", 2.0, True, False, "the paper's real-robot runs"),
     )
 }

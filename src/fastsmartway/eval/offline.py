@@ -71,7 +71,8 @@ def rescore(
         episode = by_id[row.episode_id]
         env = make_environment()
         env.reset(episode)
-        scores = score_episode(episode, env, row.positions, row.stop_called, scoring)
+        scores = score_episode(episode, env, row.positions, row.stop_called, scoring,
+                               row.endpoints or None)  # fmt: skip
         out.append(row.model_copy(update={**scores, "distance": scoring.distance}))
     return Report.from_rows(out, scoring, settings={**(settings or {}), **scoring.to_dict()})
 

@@ -55,6 +55,7 @@ class EpisodeRow(BaseModel):
     navigation_error: MaybeUnreachable | None = None
     path_length: Metres | None = None
     start_goal_distance: MaybeUnreachable | None = None
+    episode_geodesic_m: Metres | None = None
     stop_called: bool = False
     done_reason: str | None = None
     steps: Count = 0
@@ -72,6 +73,7 @@ class EpisodeRow(BaseModel):
     distance: DistanceKind = "geodesic"
     trace: str | None = None
     positions: list[list[float]] = Field(default_factory=list)
+    endpoints: list[list[float]] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _complete(self) -> EpisodeRow:

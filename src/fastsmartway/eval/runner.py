@@ -80,22 +80,29 @@ def score_episode(
     positions: Sequence[Sequence[float]],
     stop_called: bool,
     scoring: Scoring,
+    endpoints: Sequence[Sequence[float]] | None = None,
 ) -> dict[str, float]:
     """The metrics of an episode walked in ``env``, as an :class:`EpisodeRow`'s fields.
 
-    SPL's shortest distance is the episode's geodesic when the scoring is geodesic and the
-    episode has one, else the measured start-goal distance.
+    SPL's shortest distance is the environment's own start-goal distance (under geodesic
+    scoring the simulator's geodesic, as habitat-lab measures it at reset and Open-Nav reads
+    its ``distance[0]``), not the episode file's ``info.geodesic_distance``, which the row
+    keeps beside it (``episode_geodesic_m``). Only when the environment finds the goal
+    unreachable from the start is the file's value used (docs/evaluation.md).
     """
     measure = measure_of(env, scoring)
-    if scoring.distance == "geodesic" and episode.geodesic_distance is not None:
-        shortest = episode.geodesic_distance
-    else:
-        shortest = float(measure(episode.start_position, episode.goal_position))
+    shortest = float(measure(episode.start_position, episode.goal_position))
+    if not math.isfinite(shortest) and episode.geodesic_distance is not None:
+        shortest = float(episode.geodesic_distance)
     reference = episode.gt_locations or episode.reference_path
     scores = score_path(
-        positions, reference, episode.goal_position, stop_called, shortest, measure, scoring
-    )
-    return {name: getattr(scores, name) for name in scores.__slots__}
+        positions, reference, episode.goal_position, stop_called, shortest, measure, scoring,
+        endpoints,
+    )  # fmt: skip
+    fields: dict[str, float] = {name: getattr(scores, name) for name in scores.__slots__}
+    if episode.geodesic_distance is not None:
+        fields["episode_geodesic_m"] = float(episode.geodesic_distance)
+    return fields
 
 
 def _compact(positions: Sequence[Sequence[float]]) -> list[list[float]]:
@@ -131,6 +138,8 @@ class _Walk:
         self.env, self.navigator, self.key = env, navigator, key
         self.budget, self.prices = budget, prices
         self.positions: list[Vec3] = []
+        self.endpoints: list[Vec3] = []  # where each step ended (the dense path replaces
+        # ``positions`` at the end; these stay)
 
     def run(self, episode: Episode, trace: Path | None) -> EpisodeResult:
         """Step the navigator to the episode's end, asking the budget before each model call.
@@ -154,6 +163,7 @@ class _Walk:
                 self.positions.append(tuple(env.position()))  # type: ignore[arg-type]
         finally:
             navigator.close()
+        self.endpoints = list(self.positions)
         dense = getattr(env, "path", None)
         if callable(dense):
             self.positions = [tuple(p) for p in dense()]
@@ -226,11 +236,13 @@ def run_episode(
         walk = _Walk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
         result = walk.run(episode, trace)
         base.update(_usage_fields(result.records, prices), done_reason=result.done_reason,
-                    positions=_compact(walk.positions))  # fmt: skip
+                    positions=_compact(walk.positions),
+                    endpoints=_compact(walk.endpoints))  # fmt: skip
         failed = infrastructure_failure(result)
         if failed is not None:
             return EpisodeRow(**base, error=f"{failed[0]}: {failed[1]}", error_type=failed[0])
-        scores = score_episode(episode, env, walk.positions, result.stop_called, scoring)
+        scores = score_episode(episode, env, walk.positions, result.stop_called, scoring,
+                               walk.endpoints)  # fmt: skip
         return EpisodeRow(**base, **scores, stop_called=result.stop_called)
     except Exception as err:  # one failing episode never stops the others; recorded in its row
         summary = "".join(traceback.format_exception_only(type(err), err)).strip()

@@ -83,6 +83,8 @@ class Scoring:
             "success_distance": self.rule.success_distance,
             "require_stop": self.rule.require_stop,
             "inclusive": self.rule.inclusive,
+            "deduplicate": self.rule.deduplicate,
+            "oracle_at": self.rule.oracle_at,
         }
 
 
@@ -108,6 +110,7 @@ def score_path(
     shortest_m: float,
     measure: Callable[[Any, Any], float],
     scoring: Scoring,
+    endpoints: Sequence[Position] | None = None,
 ) -> Scores:
     """The metrics of one episode's path (every position it passed through), VLN-CE's way.
 
@@ -119,6 +122,8 @@ def score_path(
         shortest_m: the shortest start-goal distance, SPL's denominator.
         measure: distance between two positions (geodesic or euclidean).
         scoring: the rule.
+        endpoints: the positions where each decision's motion ended (start first), for a
+            rule whose OSR is taken there (``oracle_at="decisions"``); None: ``positions``.
     """
     rule = scoring.rule
     ne = metrics.navigation_error(positions[-1], goal, measure)
@@ -128,10 +133,12 @@ def score_path(
     )  # fmt: skip
     tl = metrics.path_length(positions)
     ndtw = metrics.ndtw(
-        positions, reference, success_distance=rule.success_distance, mode=scoring.dtw
-    )
+        positions, reference, success_distance=rule.success_distance, mode=scoring.dtw,
+        deduplicate=rule.deduplicate,
+    )  # fmt: skip
+    visited = endpoints if rule.oracle_at == "decisions" and endpoints else positions
     osr = metrics.oracle_success(
-        positions, goal, measure, success_distance=rule.success_distance, inclusive=rule.inclusive
+        visited, goal, measure, success_distance=rule.success_distance, inclusive=rule.inclusive
     )
     return Scores(sr, metrics.spl(sr, shortest_m, tl), ndtw, metrics.sdtw(sr, ndtw), osr, ne, tl,
                   shortest_m)  # fmt: skip

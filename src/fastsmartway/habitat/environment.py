@@ -10,6 +10,7 @@ and geodesic distances.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import zlib
 from collections.abc import Sequence
@@ -28,7 +29,7 @@ from ..episode import (
     habitat_yaw_deg,
     yaw_to_habitat_rotation,
 )
-from ..errors import DatasetError, SimulatorError
+from ..errors import DatasetError, InvalidInputError, SimulatorError
 from ..protocols import Command, MotionResult, Pose, Stop
 from .backend import BridgeBackend, HabitatBackend, in_process_backend
 
@@ -46,6 +47,12 @@ class HabitatConfig:
         hfov_deg: both cameras' horizontal field of view (90).
         height_m: the cameras above the agent's base (1.25).
         forward_step_m: the low-level forward step (0.25, VLN-CE's).
+        forward_remainder: what a distance that is not a multiple of the step does with the
+            rest: ``"floor"`` drops it (Open-Nav's high-to-low action: ``int(d / 0.25)``
+            steps; the default, as the paper's evaluation follows Open-Nav) or
+            ``"execute"`` drives it as one shorter last step.
+        stop_at_no_headway: end the motion after a step that made no headway; False (the
+            default, as Open-Nav) attempts every step, sliding along what it meets.
         geodesic_tolerance: a relative difference between the navmesh's start-goal
             geodesic and the episode's ``info.geodesic_distance`` above this is logged.
     """
@@ -55,7 +62,20 @@ class HabitatConfig:
     hfov_deg: float = 90.0
     height_m: float = 1.25
     forward_step_m: float = 0.25
+    forward_remainder: str = "floor"
+    stop_at_no_headway: bool = False
     geodesic_tolerance: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.forward_remainder not in ("floor", "execute"):
+            raise InvalidInputError(
+                f"HabitatConfig.forward_remainder: expected 'floor' or 'execute', got "
+                f"{self.forward_remainder!r}"
+            )
+        if not isinstance(self.stop_at_no_headway, bool):
+            raise InvalidInputError(
+                f"HabitatConfig.stop_at_no_headway: expected a bool, got {self.stop_at_no_headway!r}"
+            )
 
     def sensors(self) -> dict[str, Any]:
         return {"depth_px": self.depth_px, "rgb_px": self.rgb_px, "hfov_deg": self.hfov_deg,
@@ -199,12 +219,13 @@ class HabitatEnvironment:
     def execute(self, command: Command) -> MotionResult:
         """Turn by the command's angle at once, then drive in 0.25 m steps with ``try_step``.
 
-        A distance that is not a multiple of 0.25 m ends with one shorter step of the
-        remainder (the distance is executed, not rounded). A step that moved the agent less
+        A distance that is not a multiple of 0.25 m is floored to one (Open-Nav's rule,
+        ``forward_remainder="floor"``) or ends with one shorter step of the remainder
+        (``"execute"``). Every step is attempted, sliding along what it meets, unless
+        ``stop_at_no_headway`` ends the motion after a step without headway. A step that moved the agent less
         far horizontally than it asked (the navmesh slid or stopped it) is a collision, as in
         habitat-sim's own step filter but on the floor plane, so the height a step gains on a
-        stair or a slope is not one (docs/habitat.md); the motion stops after a step that
-        made no headway.
+        stair or a slope is not one (docs/habitat.md).
         """
         if isinstance(command, Stop):
             return MotionResult(0.0, 0.0)
@@ -214,6 +235,8 @@ class HabitatEnvironment:
         forward = np.asarray(habitat_forward(rotation))
         moved, collided, remaining = 0.0, False, command.forward_m
         step_m = self.config.forward_step_m
+        if self.config.forward_remainder == "floor":  # int(d / 0.25) whole steps, as Open-Nav
+            remaining = step_m * math.floor(remaining / step_m + 1e-9)
         while remaining > 1e-9:
             step = min(step_m, remaining)
             target = np.asarray(self._position) + forward * step
@@ -225,7 +248,7 @@ class HabitatEnvironment:
             self._path.append(self._position)
             moved += max(0.0, advance)
             remaining -= step
-            if advance < 1e-3:
+            if advance < 1e-3 and self.config.stop_at_no_headway:
                 break
         self.backend.set_agent_state(self._position, list(rotation))
         return MotionResult(command.turn_deg, moved, collided)
