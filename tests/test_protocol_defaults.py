@@ -39,7 +39,13 @@ def test_every_report_gives_both_rules_from_the_same_rows():
 def test_r2r_ce_reproductions_default_to_the_papers_motion(caplog):
     """`eval --dataset r2r-ce` runs the paper's motion unless --profile says otherwise; the
     procedural default stays safe, and evaluate() warns when a run is clamped."""
-    flags = {"no_fpbr": False, "no_disambiguation": False, "max_steps": 20, "reply": "paper"}
+    flags = {
+        "no_fpbr": False,
+        "no_disambiguation": False,
+        "max_steps": 20,
+        "reply": "paper",
+        "fpbr": None,
+    }
     r2r = _config(argparse.Namespace(dataset="r2r-ce", profile=None, **flags))
     procedural = _config(argparse.Namespace(dataset="procedural", profile=None, **flags))
     chosen = _config(argparse.Namespace(dataset="r2r-ce", profile="safe", **flags))

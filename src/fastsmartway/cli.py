@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -73,6 +74,18 @@ def _habitat_flags(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def _tagger_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--tagger", choices=("auto", "none", "mllm", "ram"), default="auto",
+        help="object tags: auto (the built-in simulator's ground truth; the MLLM elsewhere when "
+        "a real one answers), none, mllm (one more call per step), or ram (Recognize "
+        "Anything, the paper's; needs --ram-weights)",
+    )  # fmt: skip
+    parser.add_argument("--ram-weights", help="with --tagger ram: RAM or RAM++ weights (.pth)")
+    parser.add_argument("--ram-variant", choices=("ram_plus", "ram"), default="ram_plus",
+                        help="with --tagger ram: the model the weights are for")  # fmt: skip
+
+
 def _mllm_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mllm",
@@ -96,6 +109,7 @@ def _demo_parser(commands: Any) -> None:
         "--out", default="fastsmartway-demo", help="output folder (default fastsmartway-demo)"
     )
     _mllm_flags(demo)
+    _tagger_flags(demo)
     _agent_flags(demo)
 
 
@@ -149,6 +163,7 @@ def _eval_parser(commands: Any) -> None:
     )
     _eval_trust_flags(ev)
     _mllm_flags(ev)
+    _tagger_flags(ev)
     _agent_flags(ev)
 
 
@@ -268,6 +283,7 @@ def _robot_parsers(commands: Any) -> None:
                     "keeps those the head can pan to and says which it skipped)")  # fmt: skip
     st.add_argument("--fps", type=int, default=15, help="the RealSense streams' frame rate")
     _mllm_flags(st)
+    _tagger_flags(st)
     _agent_flags(st)
 
 
@@ -323,15 +339,43 @@ class NavigatorFactory:
     The built-in simulator's environment (it has a ``simulator``) drives the navigator with
     its world as sensor and robot and tags with the ground truth; any other environment
     (habitat) is its own sensor and robot, tagged by the MLLM when a real one answers.
-    ``mllm`` is ``"oracle"`` (the built-in simulator only), ``"random"`` or ``"openai"``.
+    ``mllm`` is ``"oracle"`` (the built-in simulator only), ``"random"`` or ``"openai"``;
+    ``tagger`` ``"auto"`` (that rule), ``"none"``, ``"mllm"`` or ``"ram"`` (with
+    ``ram_weights``).
     """
 
-    def __init__(self, mllm: str, config: Any, openai: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        mllm: str,
+        config: Any,
+        openai: dict[str, Any],
+        tagger: str = "auto",
+        ram: tuple[str, str] | None = None,
+    ) -> None:
         self.mllm, self.config, self.openai = mllm, config, openai
+        self.tagger, self.ram = tagger, ram
+
+    def _tagger(self, world: Any, model: Any) -> Any:
+        from .sim import GroundTruthTagger
+
+        if self.tagger == "none":
+            return None
+        if self.tagger == "ram":
+            assert self.ram is not None
+            return _ram_tagger(*self.ram)
+        if self.tagger == "mllm" or (self.tagger == "auto" and world is None):
+            if self.mllm != "openai":
+                if self.tagger == "mllm":
+                    raise CommandError("--tagger mllm needs a real MLLM (--mllm openai)")
+                return None
+            from .tagger import MLLMTagger
+
+            return MLLMTagger(model)
+        return GroundTruthTagger(world)
 
     def __call__(self, env: Any) -> Any:
         from .navigator import Navigator
-        from .sim import GroundTruthTagger, OracleMLLM, RandomMLLM
+        from .sim import OracleMLLM, RandomMLLM
 
         world = getattr(env, "simulator", None)
         episode = (world or env).episode
@@ -347,15 +391,36 @@ class NavigatorFactory:
             from .client import OpenAIChat
 
             model = OpenAIChat.from_env(**self.openai)
-        tagger: Any = None
-        if world is not None:
-            tagger = GroundTruthTagger(world)
-        elif self.mllm == "openai":
-            from .tagger import MLLMTagger
-
-            tagger = MLLMTagger(model)
+        tagger = self._tagger(world, model)
         body = env if world is None else world
         return Navigator(model, body, body, tagger=tagger, config=self.config)
+
+
+@functools.lru_cache(maxsize=2)
+def _ram_tagger(weights: str, variant: str) -> Any:
+    """RAM, loaded once per process and weights (episodes and workers reuse it)."""
+    from .tagger import RAMTagger
+
+    return RAMTagger.load(weights, variant=variant)
+
+
+def _tagger_name(args: argparse.Namespace) -> str:
+    """The tagger as the results file and the report name it."""
+    if args.tagger == "ram":
+        return f"ram ({args.ram_variant}, {Path(args.ram_weights).name})"
+    return str(args.tagger)
+
+
+def _tagging(args: argparse.Namespace) -> tuple[str, tuple[str, str] | None]:
+    """The --tagger choice and RAM's (weights, variant), checked before anything runs."""
+    if args.tagger != "ram":
+        if args.ram_weights:
+            raise CommandError("--ram-weights is for --tagger ram")
+        return args.tagger, None
+    if not args.ram_weights:
+        raise CommandError("--tagger ram needs --ram-weights PATH (RAM or RAM++ weights, .pth)")
+    _ram_tagger(args.ram_weights, args.ram_variant)  # a missing file or package: one line now
+    return "ram", (args.ram_weights, args.ram_variant)
 
 
 def _openai_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -440,7 +505,7 @@ def _demo(args: argparse.Namespace) -> int:
     episode = generate_episode(scene, args.seed)
     env = ProceduralEnvironment()
     env.reset(episode)
-    navigator: Navigator = NavigatorFactory(choice, config, openai)(env)
+    navigator: Navigator = NavigatorFactory(choice, config, openai, *_tagging(args))(env)
     print(
         f"Episode {episode.episode_id} ({len(scene.rooms)} rooms, {episode.geodesic_distance:.1f} m to the goal)"
     )
@@ -590,7 +655,7 @@ def _eval(args: argparse.Namespace) -> int:
         choice, openai = _choose_mllm(args)
         episodes = procedural_episodes(args.episodes or 20, args.seed)
         make_environment, make_navigator = (
-            ProceduralEnvironment, NavigatorFactory(choice, config, openai),
+            ProceduralEnvironment, NavigatorFactory(choice, config, openai, *_tagging(args)),
         )  # fmt: skip
     model = (
         openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
@@ -600,7 +665,7 @@ def _eval(args: argparse.Namespace) -> int:
     prices = _prices(args, model if choice == "openai" else None)
     _eval_checks(args, choice, model, prices)
     settings = {"mllm": choice, "model": model, "config": config.to_dict(), "seed": args.seed,
-                "dataset": args.dataset}  # fmt: skip
+                "dataset": args.dataset, "tagger": _tagger_name(args)}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
         episodes, make_environment, make_navigator, runs=args.runs, workers=args.workers,
@@ -669,7 +734,13 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
 
     factory = HabitatFactory(args.scenes, python=args.habitat_python, backend=args.habitat_backend,
                              config=HabitatConfig(forward_remainder=args.forward_remainder))  # fmt: skip
-    return episodes, factory, NavigatorFactory(choice, config, openai), choice, openai
+    return (
+        episodes,
+        factory,
+        NavigatorFactory(choice, config, openai, *_tagging(args)),
+        choice,
+        openai,
+    )
 
 
 def _yaw_list(text: str) -> tuple[float, ...]:
@@ -728,6 +799,7 @@ def _stretch(args: argparse.Namespace) -> int:
     if args.panorama_yaws is not None:
         config = dataclasses.replace(config, panorama_yaws_deg=args.panorama_yaws)
     openai = _robot_mllm(args)  # a configuration error is found before the robot is touched
+    tagging, ram = _tagging(args)  # and RAM's weights and package
     out = _out_folder(args.out)
     camera = RealSenseCamera(height_m=args.height, pitch_deg=args.tilt, fps=args.fps)
     body = open_stretch()  # stretch_body on the robot, or one line saying how to install it
@@ -739,9 +811,16 @@ def _stretch(args: argparse.Namespace) -> int:
         if args.dry_run:
             config = _dry_run_panorama(config, robot)
         with OpenAIChat.from_env(**openai) as chat:
-            result = Navigator(chat, robot, robot, config=config, trace_dir=out).run(
-                args.instruction
-            )
+            tagger: Any = None
+            if tagging == "ram":
+                assert ram is not None
+                tagger = _ram_tagger(*ram)
+            elif tagging in ("auto", "mllm"):  # the robot asks its model for the tags
+                from .tagger import MLLMTagger
+
+                tagger = MLLMTagger(chat)
+            navigator = Navigator(chat, robot, robot, tagger=tagger, config=config, trace_dir=out)
+            result = navigator.run(args.instruction)
         for record in result.records:
             t = record.timings
             print(f"[step {record.index}] {record.phase}: perception {t.perception:.2f} s, "

@@ -47,6 +47,7 @@ from .protocols import (
     Stop,
     StreamingMLLM,
     Tagger,
+    Usage,
 )
 from .reader import ReplyReader
 from .records import EpisodeResult, StageTimings, StepRecord, TraceWriter
@@ -99,6 +100,8 @@ class _Seen:
     tags: list[list[str]]
     notes: tuple[str, ...]
     seconds: dict[str, float]
+    tagging_calls: int = 0
+    tagging_usage: Usage | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -361,11 +364,15 @@ class Navigator:
             seen = self._perceive(yaws, spec.panorama)
             seconds.update(seen.seconds)
             notes.extend(seen.notes)
-            state = agent.observe_objects(state, seen.tags, self.config.max_observed_objects)
+            # the prompt's observed objects are those of the steps before this one (the
+            # paper's "contextual information from the previous step"); this step's tags are
+            # shown with its images and join the observed objects for the next step
             prompt, seconds["prompt"] = self._render(state, seen)
             decided = self._decide(prompt, spec, state, seen)
             notes.extend(decided.notes)
-            self._state = decided.step.state
+            self._state = agent.observe_objects(
+                decided.step.state, seen.tags, self.config.max_observed_objects
+            )
             self._remember(seen.obstacles, decided.acted.motion)
             if decided.acted.error is not None:
                 raise _EpisodeEndedError(decided.acted.error, decided.acted.error_type)
@@ -427,12 +434,14 @@ class Navigator:
                 describe=self.clock() - t,
             ) from err
         seconds = {"perception": perception, "describe": self.clock() - t}
-        tags, notes = self._tag(views, seconds)
-        return _Seen(views, description, obstacles, tags, notes, seconds)
+        tags, notes, calls, usage = self._tag(views, seconds)
+        return _Seen(views, description, obstacles, tags, notes, seconds, calls, usage)
 
     def _tag(
         self, views: list[View], seconds: dict[str, float]
-    ) -> tuple[list[list[str]], tuple[str, ...]]:
+    ) -> tuple[list[list[str]], tuple[str, ...], int, Usage | None]:
+        """The views' tags, notes, the tagger's calls (0 for NoTagger) and its usage (a
+        tagger that asks a model says it in ``last_usage``)."""
         images = [v.rgb for v in views]
         missing = [i for i, image in enumerate(images) if image is None]
         if missing:
@@ -442,8 +451,11 @@ class Navigator:
                 **seconds,
             )
         t = self.clock()
+        calls = 0 if isinstance(self.tagger, NoTagger) else 1
         try:
             tags = self.tagger.tag(images)  # type: ignore[arg-type]
+            usage = getattr(self.tagger, "last_usage", None)
+            usage = usage if isinstance(usage, Usage) else None
             if len(tags) != len(images) or not all(
                 isinstance(names, (list, tuple)) and all(isinstance(n, str) for n in names)
                 for names in tags
@@ -451,10 +463,10 @@ class Navigator:
                 raise InvalidInputError(
                     f"tagger: expected {len(images)} lists of names, got {tags!r:.120}"
                 )
-            return [list(names) for names in tags], ()
+            return [list(names) for names in tags], (), calls, usage
         except Exception as err:  # recorded fallback: the step goes on without tags
             note = f"tagging failed, continuing without object tags: {error_text(err)}"
-            return [[] for _ in images], (note,)
+            return [[] for _ in images], (note,), calls, None
         finally:
             seconds["tagging"] = self.clock() - t
 
@@ -684,6 +696,8 @@ class Navigator:
             yaws_deg=list(yaws),
             sentences=[] if seen is None else list(seen.description.sentences),
             tags=[] if seen is None else seen.tags,
+            tagging_calls=0 if seen is None else seen.tagging_calls,
+            tagging_usage=None if seen is None else seen.tagging_usage,
             prompt_chars=0 if prompt is None else prompt.char_count,
             prompt_images=0 if prompt is None else prompt.image_count,
             replies=[] if answer is None else list(answer.replies),

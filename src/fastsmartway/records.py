@@ -137,6 +137,9 @@ class StepRecord(_Record):
         yaws_deg: the yaws observed.
         sentences: the spatial sentences shown.
         tags: the object names per image shown.
+        tagging_calls: the tagger's calls for this step (0 without a tagger).
+        tagging_usage: the tokens those calls spent (a tagger that asks a model), counted
+            apart from ``usage`` (the decision's) and added to the run's cost.
         prompt_chars, prompt_images: size of the first prompt sent.
         replies: every raw reply, re-asks included, in order.
         problems: the parse problems of each unusable reply, in order.
@@ -163,6 +166,8 @@ class StepRecord(_Record):
     yaws_deg: list[float]
     sentences: list[str] = Field(default_factory=list)
     tags: list[list[str]] = Field(default_factory=list)
+    tagging_calls: int = 0
+    tagging_usage: Usage | None = None
     prompt_chars: int = 0
     prompt_images: int = 0
     replies: list[str] = Field(default_factory=list)

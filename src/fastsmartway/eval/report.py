@@ -73,6 +73,8 @@ def _tokens(ok: Sequence[EpisodeRow]) -> dict[str, float]:
         "total": float(sum(r.total_tokens for r in ok)),
         "cached": float(sum(r.cached_tokens for r in ok)),
         "per_episode": sum(r.total_tokens for r in ok) / len(ok) if ok else 0.0,
+        "tagging": float(sum(r.tagging_tokens for r in ok)),
+        "tagging_calls": float(sum(r.tagging_calls for r in ok)),
     }
 
 
@@ -84,6 +86,7 @@ def _cost(rows: Sequence[EpisodeRow]) -> dict[str, float | None]:
         "per_episode": sum(priced) / len(priced) if priced else None,
         "per_step": sum(priced) / total_steps if priced and total_steps else None,
         "unpriced_rows": float(sum(1 for r in rows if r.cost_usd is None and r.total_tokens)),
+        "tagging": sum(r.tagging_cost_usd or 0.0 for r in rows),
     }
 
 
@@ -318,6 +321,10 @@ class Report(BaseModel):
             f"Steps per episode: {lat['steps_per_episode']:.1f}. Tokens: {self.tokens['total']:.0f} in all, "
             f"{self.tokens['per_episode']:.0f} per episode, "
             f"{self.tokens.get('cached', 0.0):.0f} prompt tokens served from the server's cache.",
+            f"Tagging ({self.settings.get('tagger', 'unknown')}): "
+            f"{self.tokens.get('tagging_calls', 0.0):.0f} calls, "
+            f"{self.tokens.get('tagging', 0.0):.0f} tokens (in the totals above), "
+            f"${self.cost_usd.get('tagging') or 0.0:.4f}.",
         ]
         if self.cost_usd.get("total") is not None:
             c = self.cost_usd

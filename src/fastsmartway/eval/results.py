@@ -70,6 +70,9 @@ class EpisodeRow(BaseModel):
     usage_unknown_steps: Count = 0
     model: str | None = None
     cost_usd: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] | None = None
+    tagging_calls: Count = 0
+    tagging_tokens: Count = 0
+    tagging_cost_usd: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] | None = 0.0
     distance: DistanceKind = "geodesic"
     trace: str | None = None
     positions: list[list[float]] = Field(default_factory=list)

@@ -158,8 +158,9 @@ class _Walk:
                         f"model call (step {len(navigator.records)}); resume with a higher cap"
                     )
                 record = navigator.step()
-                if budget is not None:
-                    budget.spend(self.key, cost_usd(record.usage, record.model, self.prices) or 0.0)
+                if budget is not None:  # the decision's and the tagger's tokens alike
+                    spent = sum_usage([record.usage, record.tagging_usage])
+                    budget.spend(self.key, cost_usd(spent, record.model, self.prices) or 0.0)
                 self.positions.append(tuple(env.position()))  # type: ignore[arg-type]
         finally:
             navigator.close()
@@ -175,7 +176,8 @@ def _usage_fields(
 ) -> dict[str, Any]:
     """Tokens, dollars and per-step seconds of the steps taken (a failed run's too)."""
     steps = max(1, len(records))
-    total = sum_usage([r.usage for r in records])
+    tagging = sum_usage([r.tagging_usage for r in records])
+    total = sum_usage([r.usage for r in records] + [r.tagging_usage for r in records])
     usage = total or Usage()
     model = next((r.model for r in records if r.model), None)
     called = [r for r in records if r.replies or (r.failure or "").startswith("mllm")]
@@ -192,6 +194,9 @@ def _usage_fields(
         "usage_unknown_steps": sum(1 for r in called if r.usage is None),
         "model": model,
         "cost_usd": cost_usd(total, model, prices),
+        "tagging_calls": sum(r.tagging_calls for r in records),
+        "tagging_tokens": 0 if tagging is None else tagging.total_tokens,
+        "tagging_cost_usd": cost_usd(tagging, model, prices) if tagging is not None else 0.0,
     }
 
 
