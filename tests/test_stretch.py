@@ -241,7 +241,8 @@ def test_the_documented_dry_run_prompts_the_model(monkeypatch, tmp_path, capsys)
         monkeypatch.setenv("FASTSMARTWAY_MODEL", "m")
         monkeypatch.setenv("OPENAI_BASE_URL", server.url)
         monkeypatch.setenv("OPENAI_API_KEY", "k")
-        status = cli.main(["stretch", "Go to the door.", "--dry-run", "--out", str(tmp_path)])
+        status = cli.main(["stretch", "Go to the door.", "--dry-run", "--tagger", "none",
+                           "--out", str(tmp_path)])  # fmt: skip
         posts = [r for r in server.requests if r.get("method") != "GET"]
     err = capsys.readouterr().err
     assert status == 0

@@ -185,3 +185,22 @@ def test_the_distance_is_floored_to_whole_steps_and_every_step_attempted(tmp_pat
     moved = execute.execute(Move(0.0, 0.6))
     if not moved.collided:
         assert moved.moved_m == pytest.approx(0.6, abs=1e-6)
+
+
+def test_the_documented_reproduction_command_parses_as_the_papers_protocol():
+    """docs/habitat.md's eval command, as written, selects every row's paper setting."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    from fastsmartway.cli import _config, _parser
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "habitat.md").read_text()
+    command = next(c for c in re.findall(r"fastsmartway eval [^`]*?--max-cost-usd \d+", text))
+    argv = shlex.split(command.replace("\\\n", " "))[1:]
+    args = _parser().parse_args(argv)
+    config = _config(args)
+    assert (args.dataset, args.protocol, args.dtw, args.runs) == ("r2r-ce", "opennav", "fastdtw", 4)
+    assert (args.tagger, args.forward_remainder) == ("ram", "floor")
+    assert config.motion_profile == "paper"
+    assert config.fpbr_prediction is False
