@@ -251,7 +251,9 @@ class Report(BaseModel):
             )
             lines.append(
                 f"Under both rules the paper may follow, from the same rows ({cells}); the "
-                f"headline rule is {self.protocol or 'custom'}."
+                f"headline rule is {self.protocol or 'custom'} (SDTW uses each row's nDTW, "
+                "measured under the headline rule's nDTW and DTW rules: rescore with "
+                "--rescore --protocol for the other rule's own)."
             )
         return lines
 
