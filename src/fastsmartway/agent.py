@@ -84,6 +84,12 @@ class AgentConfig:
             handling limits motion. **Never use "paper" on a real robot.**
         structured_output: pass the decision's JSON Schema to the MLLM.
         max_observed_objects: most recent object names carried in the prompt.
+        tagging: ``"inline"`` (the default): a step's views are tagged before its prompt,
+            which shows each image's objects (the paper's O^(3)); ``"beside"``: the tagger
+            runs concurrently with the decision call, the prompt's images carry no objects of
+            their own and the step's tags join the observed objects the next step shows
+            (docs/latency.md). Only the step wall time changes when the tagger is slower
+            than nothing; what the model sees changes as said.
     """
 
     describer: DescriberConfig = field(default_factory=DescriberConfig)
@@ -107,6 +113,7 @@ class AgentConfig:
     motion_profile: str = "safe"
     structured_output: bool = True
     max_observed_objects: int = 30
+    tagging: str = "inline"
 
     def __post_init__(self) -> None:
         if not isinstance(self.describer, DescriberConfig):
@@ -153,6 +160,10 @@ class AgentConfig:
         if self.motion_profile not in ("safe", "paper"):
             raise InvalidInputError(
                 f"AgentConfig.motion_profile: expected 'safe' or 'paper', got {self.motion_profile!r}"
+            )
+        if self.tagging not in ("inline", "beside"):
+            raise InvalidInputError(
+                f"AgentConfig.tagging: expected 'inline' or 'beside', got {self.tagging!r}"
             )
         if self.reply_profile not in ("paper", "lean"):
             raise InvalidInputError(

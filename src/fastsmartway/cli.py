@@ -13,6 +13,7 @@ import json
 import math
 import os
 import sys
+import weakref
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -94,6 +95,11 @@ def _mllm_flags(parser: argparse.ArgumentParser) -> None:
         help="auto: a real model if FASTSMARTWAY_MODEL is set, else the oracle (default)",
     )
     parser.add_argument("--model", help="model name for --mllm openai (else FASTSMARTWAY_MODEL)")
+    parser.add_argument(
+        "--stream", action=argparse.BooleanOptionalAction, default=None,
+        help="stream replies and act as soon as the action is whole (else FASTSMARTWAY_STREAM; "
+        "default: on for stretch, off for demo and eval)",
+    )  # fmt: skip
     parser.add_argument("--base-url", help="API base URL for --mllm openai (else OPENAI_BASE_URL)")
     parser.add_argument(
         "--response-format",
@@ -164,6 +170,11 @@ def _eval_parser(commands: Any) -> None:
     _eval_trust_flags(ev)
     _mllm_flags(ev)
     _tagger_flags(ev)
+    ev.add_argument(
+        "--order", choices=("paper", "cache_friendly"), default="paper",
+        help="prompt order: the paper's, or the static instructions first (a longer prefix "
+        "the server can cache; docs/latency.md)",
+    )  # fmt: skip
     _agent_flags(ev)
 
 
@@ -175,6 +186,11 @@ def _eval_trust_flags(ev: argparse.ArgumentParser) -> None:
         "(both figures are in the report)",
     )
     ev.add_argument("--no-traces", action="store_true", help="write no per-episode traces")
+    ev.add_argument(
+        "--estimate", action="store_true",
+        help="print what the run would cost (tokens and dollars per step, episode and run, "
+        "with and without caching, per reply profile); no model is called",
+    )  # fmt: skip
     ev.add_argument(
         "--no-preflight",
         action="store_true",
@@ -351,9 +367,10 @@ class NavigatorFactory:
         openai: dict[str, Any],
         tagger: str = "auto",
         ram: tuple[str, str] | None = None,
+        order: str = "paper",
     ) -> None:
         self.mllm, self.config, self.openai = mllm, config, openai
-        self.tagger, self.ram = tagger, ram
+        self.tagger, self.ram, self.order = tagger, ram, order
 
     def _tagger(self, world: Any, model: Any) -> Any:
         from .sim import GroundTruthTagger
@@ -393,7 +410,14 @@ class NavigatorFactory:
             model = OpenAIChat.from_env(**self.openai)
         tagger = self._tagger(world, model)
         body = env if world is None else world
-        return Navigator(model, body, body, tagger=tagger, config=self.config)
+        from .render import PromptLibrary
+
+        navigator = Navigator(model, body, body, tagger=tagger, config=self.config,
+                              library=PromptLibrary(order=self.order))  # fmt: skip
+        if self.mllm == "openai":  # this episode's client: closed with its navigator
+            weakref.finalize(navigator, model.close)
+            navigator.close = _closing(navigator.close, model.close)  # type: ignore[method-assign]
+        return navigator
 
 
 @functools.lru_cache(maxsize=2)
@@ -402,6 +426,16 @@ def _ram_tagger(weights: str, variant: str) -> Any:
     from .tagger import RAMTagger
 
     return RAMTagger.load(weights, variant=variant)
+
+
+def _streams(choice: str, openai: dict[str, Any]) -> bool:
+    """Whether the run's model streams its replies (the flag, else FASTSMARTWAY_STREAM)."""
+    if choice != "openai":
+        return False
+    from .client import OpenAIChat
+
+    with OpenAIChat.from_env(**openai) as chat:
+        return chat.streaming
 
 
 def _tagger_name(args: argparse.Namespace) -> str:
@@ -423,6 +457,16 @@ def _tagging(args: argparse.Namespace) -> tuple[str, tuple[str, str] | None]:
     return "ram", (args.ram_weights, args.ram_variant)
 
 
+def _closing(*closes: Any) -> Any:
+    """One close() that calls each of ``closes`` in turn."""
+
+    def close() -> None:
+        for each in closes:
+            each()
+
+    return close
+
+
 def _openai_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     openai: dict[str, Any] = {}
     if args.model:
@@ -431,6 +475,10 @@ def _openai_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         openai["base_url"] = args.base_url
     if args.response_format:
         openai["response_format"] = args.response_format
+    if args.stream is not None:
+        openai["stream"] = args.stream
+    elif args.command == "stretch" and not os.environ.get("FASTSMARTWAY_STREAM"):
+        openai["stream"] = True  # a robot waits for every reply: act on the action (docs/mllm.md)
     return openai
 
 
@@ -512,7 +560,8 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"Instruction: {episode.instruction}")
     print(
         f"MLLM: {type(navigator.mllm).__name__}; FPBR {'on' if config.fpbr else 'off'}, "
-        f"Disambiguation {'on' if config.disambiguation else 'off'}\n"
+        f"Disambiguation {'on' if config.disambiguation else 'off'}, streaming "
+        f"{'on' if getattr(navigator.mllm, 'streaming', False) else 'off'}\n"
     )
     warmup(config.describer)  # so that the timings printed below are not the JIT compile
     trace = out / "trace.jsonl"
@@ -637,6 +686,52 @@ def _eval_offline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_estimate(args: argparse.Namespace) -> int:
+    """``eval --estimate``: the planned run's tokens and dollars, no model called."""
+    from .eval.costs import price_for
+    from .eval.estimate import estimate_run, table
+
+    model = args.model or os.environ.get("FASTSMARTWAY_MODEL") or "gpt-4o"
+    price = price_for(model, _prices(args, model))
+    if price is None:
+        raise CommandError(f"no price for {model!r}: give --price-in and --price-out (USD per 1M)")
+    config = _config(args)
+    scale, count = 1.0, args.episodes or 50
+    if args.dataset == "r2r-ce":
+        if not args.episodes_file:
+            raise CommandError("--estimate --dataset r2r-ce needs --episodes-file (their lengths)")
+        from .eval.r2r import load_r2r_ce
+
+        episodes = load_r2r_ce(args.episodes_file, args.gt_file, strict_gt=False)
+        count = args.episodes or len(episodes)
+        scale = _r2r_length_scale(episodes[:count])
+    tagger = args.tagger == "mllm" or (args.tagger == "auto" and args.dataset == "r2r-ce")
+    try:
+        estimates = estimate_run(price, episodes=count, runs=args.runs, order=args.order,
+                                 mllm_tagger=tagger, length_scale=scale, config=config)  # fmt: skip
+    except ImportError as err:
+        raise CommandError(f"--estimate counts tokens offline: pip install "
+                           f"'fastsmartway[tokens]' ({err})") from err  # fmt: skip
+    print(table(estimates, model))
+    if scale != 1.0:
+        print(f"(decisions per episode scaled by {scale:.2f}: the planned episodes' mean "
+              "start-goal geodesic against the procedural ones'.)")  # fmt: skip
+    print(f"Tagger: {'the MLLM, one more call per step' if tagger else args.tagger}.")
+    return 0
+
+
+def _r2r_length_scale(episodes: Sequence[Any]) -> float:
+    """The planned episodes' mean start-goal geodesic over the procedural ones' (the oracle's
+    decisions per episode grow with it)."""
+    from .sim import procedural_episodes
+
+    planned = [e.geodesic_distance for e in episodes if e.geodesic_distance]
+    procedural = [e.geodesic_distance for e in procedural_episodes(20) if e.geodesic_distance]
+    if not planned or not procedural:
+        return 1.0
+    return float((sum(planned) / len(planned)) / (sum(procedural) / len(procedural)))
+
+
 def _eval(args: argparse.Namespace) -> int:
     from .eval.runner import evaluate
     from .sim import ProceduralEnvironment, procedural_episodes
@@ -645,6 +740,8 @@ def _eval(args: argparse.Namespace) -> int:
         args.dtw = "fastdtw" if args.dataset == "r2r-ce" else "exact"
     if args.rescore or args.replay:
         return _eval_offline(args)
+    if args.estimate:
+        return _eval_estimate(args)
     if (args.episodes is not None and args.episodes < 1) or args.runs < 1 or args.workers < 1:
         raise CommandError("--episodes, --runs and --workers must be positive")
     config = _config(args)  # a bad setting fails before anything is written
@@ -655,7 +752,7 @@ def _eval(args: argparse.Namespace) -> int:
         choice, openai = _choose_mllm(args)
         episodes = procedural_episodes(args.episodes or 20, args.seed)
         make_environment, make_navigator = (
-            ProceduralEnvironment, NavigatorFactory(choice, config, openai, *_tagging(args)),
+            ProceduralEnvironment, NavigatorFactory(choice, config, openai, *_tagging(args), order=args.order),
         )  # fmt: skip
     model = (
         openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
@@ -665,7 +762,8 @@ def _eval(args: argparse.Namespace) -> int:
     prices = _prices(args, model if choice == "openai" else None)
     _eval_checks(args, choice, model, prices)
     settings = {"mllm": choice, "model": model, "config": config.to_dict(), "seed": args.seed,
-                "dataset": args.dataset, "tagger": _tagger_name(args)}  # fmt: skip
+                "dataset": args.dataset, "tagger": _tagger_name(args), "order": args.order,
+                "stream": _streams(choice, openai)}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
         episodes, make_environment, make_navigator, runs=args.runs, workers=args.workers,
@@ -737,7 +835,7 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
     return (
         episodes,
         factory,
-        NavigatorFactory(choice, config, openai, *_tagging(args)),
+        NavigatorFactory(choice, config, openai, *_tagging(args), order=args.order),
         choice,
         openai,
     )

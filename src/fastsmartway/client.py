@@ -54,6 +54,7 @@ ENVIRONMENT = {
     "FASTSMARTWAY_MAX_TOKENS": "completion token limit (default 1024)",
     "FASTSMARTWAY_TIMEOUT_S": "total deadline of one request in seconds, finite (default 120)",
     "FASTSMARTWAY_MAX_RETRIES": "retries after the first attempt (default 4)",
+    "FASTSMARTWAY_STREAM": "1/true/on: stream replies (early action); 0/false/off: whole replies",
 }
 """The environment variables :meth:`OpenAIChat.from_env` reads, and what each means."""
 
@@ -219,6 +220,16 @@ def _deadline_errors(until: float) -> Iterator[None]:
         if time.monotonic() >= until:
             raise _DeadlineError from None
         raise
+
+
+def _switch(variable: str, raw: str) -> bool:
+    """An on/off environment variable."""
+    value = raw.strip().lower()
+    if value in ("1", "true", "yes", "on"):
+        return True
+    if value in ("0", "false", "no", "off"):
+        return False
+    raise InvalidInputError(f"{variable}: expected 1/true/on or 0/false/off, got {raw!r}")
 
 
 class _DeadlineError(Exception):
@@ -435,6 +446,8 @@ class OpenAIChat:
                     f"FASTSMARTWAY_MAX_RETRIES: expected a whole number of retries >= 0, got {raw!r}"
                 )
             kwargs["retry"] = RetryPolicy(max_retries=retries)
+        if env.get("FASTSMARTWAY_STREAM"):
+            kwargs["stream"] = _switch("FASTSMARTWAY_STREAM", env["FASTSMARTWAY_STREAM"])
         model = overrides.pop("model", None) or env.get("FASTSMARTWAY_MODEL")
         if not model:
             raise InvalidInputError(

@@ -105,6 +105,21 @@ class _Seen:
 
 
 @dataclass(frozen=True, slots=True)
+class _Tagged:
+    """What the tagger gave for one step's images."""
+
+    tags: list[list[str]]
+    notes: tuple[str, ...]
+    calls: int
+    usage: Usage | None
+    seconds: float
+
+
+def _images_of(views: Sequence[View]) -> list[Any]:
+    return [view.rgb for view in views]
+
+
+@dataclass(frozen=True, slots=True)
 class _Acted:
     """What executing a command gave: the robot's report and pose, notes, seconds; ``error``
     when the robot failed (the episode then ends)."""
@@ -209,6 +224,7 @@ class Navigator:
         self._trace: TraceWriter | None = None
         self._episodes = 0
         self._busy = threading.Lock()
+        self._tagging: concurrent.futures.ThreadPoolExecutor | None = None
         self._memory: list[ObstacleScan] = []
 
     # -- episode control -----------------------------------------------------------
@@ -303,8 +319,12 @@ class Navigator:
         )
 
     def close(self) -> None:
-        """Close the current trace file, if any (an unfinished episode's trace stays readable)."""
+        """Close the current trace file, if any (an unfinished episode's trace stays readable),
+        and end the concurrent tagger's thread (an unfinished tagging is not waited for)."""
         self._close_trace()
+        if self._tagging is not None:
+            self._tagging.shutdown(wait=False, cancel_futures=True)
+            self._tagging = None
 
     def __enter__(self) -> Navigator:
         return self
@@ -358,18 +378,26 @@ class Navigator:
         seen: _Seen | None = None
         prompt: Prompt | None = None
         decided: _Decided | None = None
+        pending: concurrent.futures.Future[_Tagged] | None = None
         interrupt: BaseException | None = None
         ended_by: str | None = None  # the class of the exception that ended the episode
         try:
-            seen = self._perceive(yaws, spec.panorama)
+            beside = self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
+            seen = self._perceive(yaws, spec.panorama, tag=not beside)
             seconds.update(seen.seconds)
             notes.extend(seen.notes)
+            if beside:  # the tagger works while the model decides (docs/latency.md)
+                pending = self._tagging_pool().submit(self._run_tagger, _images_of(seen.views))
             # the prompt's observed objects are those of the steps before this one (the
             # paper's "contextual information from the previous step"); this step's tags are
-            # shown with its images and join the observed objects for the next step
+            # shown with its images (inline) and join the observed objects for the next step
             prompt, seconds["prompt"] = self._render(state, seen)
             decided = self._decide(prompt, spec, state, seen)
             notes.extend(decided.notes)
+            if pending is not None:
+                seen = self._collect_tags(pending, seen, decided.step.state.done, notes)
+                pending = None
+                seconds["tagging"] = seen.seconds.get("tagging", 0.0)
             self._state = agent.observe_objects(
                 decided.step.state, seen.tags, self.config.max_observed_objects
             )
@@ -386,6 +414,9 @@ class Navigator:
         except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
             ended_by = type(err).__name__
             self._end(notes, f"internal error: {error_text(err)}", stop=True)
+        if pending is not None:  # the episode ended before its tags were collected
+            pending.cancel()
+            notes.append("tagging abandoned: the episode ended before its tags were needed")
         record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by)
         self._keep(record)
         if interrupt is not None:
@@ -394,7 +425,7 @@ class Navigator:
 
     # -- perceive and render -------------------------------------------------------
 
-    def _perceive(self, yaws: Sequence[float], panorama: bool) -> _Seen:
+    def _perceive(self, yaws: Sequence[float], panorama: bool, *, tag: bool = True) -> _Seen:
         """Views at ``yaws``, described, scanned for obstacles and tagged.
 
         Raises:
@@ -434,26 +465,28 @@ class Navigator:
                 describe=self.clock() - t,
             ) from err
         seconds = {"perception": perception, "describe": self.clock() - t}
-        tags, notes, calls, usage = self._tag(views, seconds)
-        return _Seen(views, description, obstacles, tags, notes, seconds, calls, usage)
-
-    def _tag(
-        self, views: list[View], seconds: dict[str, float]
-    ) -> tuple[list[list[str]], tuple[str, ...], int, Usage | None]:
-        """The views' tags, notes, the tagger's calls (0 for NoTagger) and its usage (a
-        tagger that asks a model says it in ``last_usage``)."""
-        images = [v.rgb for v in views]
-        missing = [i for i, image in enumerate(images) if image is None]
+        missing = [i for i, view in enumerate(views) if view.rgb is None]
         if missing:
             raise _EpisodeEndedError(
                 f"sensor error: views {missing} have no RGB image for the prompt",
                 "InvalidInputError",
                 **seconds,
             )
+        if not tag:
+            return _Seen(views, description, obstacles, [[] for _ in views], (), seconds)
+        tagged = self._run_tagger(_images_of(views))
+        seconds["tagging"] = tagged.seconds
+        return _Seen(views, description, obstacles, tagged.tags, tagged.notes, seconds,
+                     tagged.calls, tagged.usage)  # fmt: skip
+
+    def _run_tagger(self, images: list[Any]) -> _Tagged:
+        """The images' tags, with notes, the tagger's calls (0 for NoTagger), its usage (a
+        tagger that asks a model says it in ``last_usage``) and its seconds. Never raises: a
+        failure is the recorded fallback of no tags."""
         t = self.clock()
         calls = 0 if isinstance(self.tagger, NoTagger) else 1
         try:
-            tags = self.tagger.tag(images)  # type: ignore[arg-type]
+            tags = self.tagger.tag(images)
             usage = getattr(self.tagger, "last_usage", None)
             usage = usage if isinstance(usage, Usage) else None
             if len(tags) != len(images) or not all(
@@ -463,12 +496,39 @@ class Navigator:
                 raise InvalidInputError(
                     f"tagger: expected {len(images)} lists of names, got {tags!r:.120}"
                 )
-            return [list(names) for names in tags], (), calls, usage
+            kept = [list(names) for names in tags]
+            return _Tagged(kept, (), calls, usage, self.clock() - t)
         except Exception as err:  # recorded fallback: the step goes on without tags
             note = f"tagging failed, continuing without object tags: {error_text(err)}"
-            return [[] for _ in images], (note,), calls, None
-        finally:
-            seconds["tagging"] = self.clock() - t
+            return _Tagged([[] for _ in images], (note,), calls, None, self.clock() - t)
+
+    def _tagging_pool(self) -> concurrent.futures.ThreadPoolExecutor:
+        """The one thread that tags beside the decision (made on first use)."""
+        if self._tagging is None:
+            self._tagging = concurrent.futures.ThreadPoolExecutor(
+                1, thread_name_prefix="fastsmartway-tagging"
+            )
+        return self._tagging
+
+    def _collect_tags(
+        self,
+        pending: concurrent.futures.Future[_Tagged],
+        seen: _Seen,
+        done: bool,
+        notes: list[str],
+    ) -> _Seen:
+        """The step's tags from the concurrent tagger, once the decision is in. At the
+        episode's end they are not waited for (nothing would read them)."""
+        if done and not pending.done():
+            pending.cancel()
+            notes.append("tagging abandoned: the episode ended before its tags were needed")
+            return seen
+        tagged = pending.result()
+        notes.extend(tagged.notes)
+        return dataclasses.replace(
+            seen, tags=tagged.tags, tagging_calls=tagged.calls, tagging_usage=tagged.usage,
+            seconds={**seen.seconds, "tagging": tagged.seconds},
+        )  # fmt: skip
 
     def _render(self, state: State, seen: _Seen) -> tuple[Prompt, float]:
         t = self.clock()

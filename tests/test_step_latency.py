@@ -1,0 +1,213 @@
+"""Seconds per step (docs/latency.md): streaming from the command line, the tagger beside the
+decision, and what a run will cost before it runs."""
+
+from __future__ import annotations
+
+import pytest
+
+from fastsmartway import InvalidInputError, OpenAIChat
+
+
+def test_streaming_is_chosen_by_flag_or_environment_and_robots_stream_by_default(monkeypatch):
+    from fastsmartway.cli import _openai_kwargs, _parser
+
+    monkeypatch.delenv("FASTSMARTWAY_STREAM", raising=False)
+    parse = _parser().parse_args
+    assert "stream" not in _openai_kwargs(parse(["eval"]))
+    assert _openai_kwargs(parse(["eval", "--stream"]))["stream"] is True
+    assert _openai_kwargs(parse(["demo", "--no-stream"]))["stream"] is False
+    assert _openai_kwargs(parse(["stretch", "Go."]))["stream"] is True  # a robot streams
+    assert _openai_kwargs(parse(["stretch", "Go.", "--no-stream"]))["stream"] is False
+    env = {"FASTSMARTWAY_MODEL": "m", "OPENAI_BASE_URL": "http://127.0.0.1:9/v1"}
+    with OpenAIChat.from_env({**env, "FASTSMARTWAY_STREAM": "on"}) as chat:
+        assert chat.streaming
+    with OpenAIChat.from_env({**env, "FASTSMARTWAY_STREAM": "0"}) as chat:
+        assert not chat.streaming
+    with pytest.raises(InvalidInputError, match="FASTSMARTWAY_STREAM: expected 1/true/on"):
+        OpenAIChat.from_env({**env, "FASTSMARTWAY_STREAM": "maybe"})
+    monkeypatch.setenv("FASTSMARTWAY_STREAM", "0")  # the variable wins over the robot default
+    assert "stream" not in _openai_kwargs(parse(["stretch", "Go."]))
+
+
+def test_a_streamed_eval_records_it_in_its_settings(tmp_path, monkeypatch):
+    import json
+
+    import replies
+    from fake_server import FakeServer, completion
+    from fastsmartway import cli
+
+    with FakeServer() as server:
+        server.responder = lambda body: (
+            "json", 200, completion(replies.step("E") if len(body["messages"][-1]["content"]) < 20
+                                    else replies.initial(1, 1.0)), {},
+        )  # fmt: skip
+        monkeypatch.setenv("OPENAI_BASE_URL", server.url)
+        monkeypatch.setenv("OPENAI_API_KEY", "k")
+        status = cli.main(["eval", "--episodes", "1", "--mllm", "openai", "--model", "m",
+                           "--no-stream", "--no-progress", "--out", str(tmp_path)])  # fmt: skip
+    assert status in (0, 1)
+    header = json.loads((tmp_path / "results.jsonl").read_text().splitlines()[0])
+    assert header["settings"]["stream"] is False
+
+
+class _SlowTagger:
+    """Tags each image "thing<call>" after ``delay_s``; ``fail`` raises instead."""
+
+    def __init__(self, delay_s, fail=False):
+        self.delay_s, self.fail, self.calls = delay_s, fail, 0
+
+    def tag(self, images):
+        import time
+
+        time.sleep(self.delay_s)
+        self.calls += 1
+        if self.fail:
+            raise RuntimeError("the tagger's server is down")
+        return [[f"thing{self.calls}"] for _ in images]
+
+
+class _SlowMLLM:
+    """A scripted MLLM that takes ``delay_s`` per reply."""
+
+    def __init__(self, script, delay_s):
+        from fastsmartway.testing import ScriptedMLLM
+
+        self.inner, self.delay_s = ScriptedMLLM(script), delay_s
+
+    @property
+    def prompts(self):
+        return self.inner.prompts
+
+    def complete(self, prompt, *, response_schema=None):
+        import time
+
+        time.sleep(self.delay_s)
+        return self.inner.complete(prompt, response_schema=response_schema)
+
+
+def _sensor():
+    from fastsmartway.testing import make_view
+
+    views = {12: [make_view(30.0 * i, 6.0) for i in range(12)],
+             3: [make_view(y, 6.0) for y in (30.0, 0.0, -30.0)]}  # fmt: skip
+
+    class Sensor:
+        def observe(self, yaws):
+            return views[len(yaws)]
+
+    return Sensor()
+
+
+def _script():
+    import replies
+
+    return [replies.initial(1, 1.0), replies.step("A", 2, 0.5), replies.step("A", 2, 0.5),
+            replies.step("E")]  # fmt: skip
+
+
+def test_tags_beside_the_decision_overlap_it_and_feed_the_next_step():
+    import time
+
+    from fastsmartway import AgentConfig, Navigator
+    from fastsmartway.testing import RecordingRobot
+
+    mllm = _SlowMLLM(_script(), 0.3)
+    config = AgentConfig(tagging="beside", obstacle_memory_steps=0)
+    nav = Navigator(mllm, _sensor(), RecordingRobot(), tagger=_SlowTagger(0.3), config=config)
+    nav.reset("Go to the door.")
+    walls = []
+    while not nav.done:
+        start = time.perf_counter()
+        nav.step()
+        walls.append(time.perf_counter() - start)
+    nav.close()
+    prompts = ["".join(m.text for m in p) for p in mllm.prompts]
+    # step 1 (the first frontal step) sees the panorama's tags as observed objects, not its own
+    assert "thing1" in prompts[1]
+    assert "thing2" not in prompts[1]
+    assert "thing2" in prompts[2]
+    assert "thing3" not in prompts[2]
+    assert nav.records[1].tags == [["thing2"]] * 3  # recorded with the step that was tagged
+    # a decision of 0.3 s beside a tagging of 0.3 s: the step takes about 0.3 s, not 0.6 s
+    assert max(walls[:-1]) < 0.55
+
+
+def test_a_failed_tagging_beside_the_decision_is_recorded_and_the_episode_goes_on():
+    from fastsmartway import AgentConfig, Navigator
+    from fastsmartway.testing import RecordingRobot, ScriptedMLLM
+
+    config = AgentConfig(tagging="beside", obstacle_memory_steps=0)
+    nav = Navigator(ScriptedMLLM(_script()), _sensor(), RecordingRobot(),
+                    tagger=_SlowTagger(0.0, fail=True), config=config)  # fmt: skip
+    result = nav.run("Go to the door.")
+    assert result.stop_called
+    assert any("tagging failed" in n and "server is down" in n for n in result.records[0].notes)
+    assert all(r.decision is not None for r in result.records)
+
+
+def test_the_last_steps_tagging_is_not_waited_for():
+    import threading
+    import time
+
+    import replies
+    from fastsmartway import AgentConfig, Navigator
+    from fastsmartway.testing import RecordingRobot, ScriptedMLLM
+
+    config = AgentConfig(tagging="beside", obstacle_memory_steps=0)
+    tagger = _SlowTagger(0.0)
+    nav = Navigator(ScriptedMLLM([replies.initial(1, 1.0), replies.step("E")]), _sensor(),
+                    RecordingRobot(), tagger=tagger, config=config)  # fmt: skip
+    nav.reset("Go.")
+    nav.step()
+    tagger.delay_s = 2.0
+    start = time.perf_counter()
+    record = nav.step()  # Stop: the episode ends; its views' tags would feed nothing
+    assert time.perf_counter() - start < 1.0
+    assert any("tagging abandoned" in n for n in record.notes)
+    nav.close()
+    time.sleep(2.2)
+    assert not [t for t in threading.enumerate() if t.name.startswith("fastsmartway-tagging")]
+
+
+def test_cacheable_tokens_follow_the_1024_and_128_rule():
+    from fastsmartway.eval.estimate import cacheable_tokens
+
+    assert [cacheable_tokens(n) for n in (0, 1023, 1024, 1151, 1152, 2000)] == [
+        0, 0, 1024, 1024, 1152, 1920,
+    ]  # fmt: skip
+
+
+def test_the_estimate_counts_every_prompt_and_prices_it():
+    """Two procedural episodes walked by the oracle: tokens per step within the prompt's known
+    size, the lean profile cheaper per step, caching cheaper than none, the tagger's call added,
+    and the per-run figure the per-episode one times episodes and runs."""
+    from fastsmartway.eval.costs import PRICES
+    from fastsmartway.eval.estimate import estimate_run
+
+    price = PRICES["gpt-4o"]
+    paper, lean = estimate_run(price, episodes=10, runs=2, sample_episodes=2,
+                               order="cache_friendly", mllm_tagger=True)  # fmt: skip
+    assert 1400 < paper.step_input_median < 2000
+    assert lean.usd_per_step < paper.usd_per_step
+    assert paper.usd_per_step_cached < paper.usd_per_step
+    assert paper.cached_per_step >= 0.5 * 1024  # the steps after the first share >= 1024
+    assert paper.tagging_per_step > 255  # three images and the tagging text
+    assert paper.usd_per_run[1] == pytest.approx(paper.usd_per_episode[1] * 20)
+    (untagged,) = estimate_run(price, episodes=10, sample_episodes=2, order="paper",
+                               profiles=("paper",))  # fmt: skip
+    assert untagged.tagging_per_step == 0
+    assert untagged.cached_per_step < paper.cached_per_step  # the paper order shares less
+
+
+def test_eval_estimate_prints_the_table_and_asks_no_model(capsys, monkeypatch):
+    from fastsmartway import cli
+
+    monkeypatch.setenv("OPENAI_BASE_URL", "http://127.0.0.1:9/v1")  # nothing listens there
+    assert cli.main(["eval", "--estimate", "--episodes", "100", "--order", "cache_friendly",
+                     "--tagger", "mllm", "--model", "gpt-4o"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "Estimated cost with gpt-4o" in out
+    assert "| paper |" in out
+    assert "| lean |" in out
+    assert cli.main(["eval", "--estimate", "--model", "no-such-model"]) == 2
+    assert "no price for 'no-such-model'" in capsys.readouterr().err
