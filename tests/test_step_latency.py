@@ -211,3 +211,97 @@ def test_eval_estimate_prints_the_table_and_asks_no_model(capsys, monkeypatch):
     assert "| lean |" in out
     assert cli.main(["eval", "--estimate", "--model", "no-such-model"]) == 2
     assert "no price for 'no-such-model'" in capsys.readouterr().err
+
+
+class _TimedSensor:
+    """Frontal and panorama views after ``capture_s``; ``fail_at`` (1-based observe calls)
+    raises; records when each observation started."""
+
+    def __init__(self, capture_s, fail_at=()):
+        from fastsmartway.testing import make_view
+
+        self.capture_s, self.fail_at, self.started = capture_s, set(fail_at), []
+        self.views = {12: [make_view(30.0 * i, 6.0) for i in range(12)],
+                      3: [make_view(y, 6.0) for y in (30.0, 0.0, -30.0)]}  # fmt: skip
+
+    def observe(self, yaws):
+        import time
+
+        self.started.append(time.perf_counter())
+        time.sleep(self.capture_s)
+        if len(self.started) in self.fail_at:
+            raise RuntimeError("the camera stopped streaming")
+        return self.views[len(yaws)]
+
+
+class _TimedRobot:
+    def __init__(self, motion_s):
+        from fastsmartway.testing import RecordingRobot
+
+        self.inner, self.motion_s = RecordingRobot(), motion_s
+
+    @property
+    def commands(self):
+        return self.inner.commands
+
+    def execute(self, command):
+        import time
+
+        if command.__class__.__name__ == "Move":
+            time.sleep(self.motion_s)
+        return self.inner.execute(command)
+
+
+def _streaming_run(look_ahead, sensor, robot):
+    import time
+
+    from fastsmartway import AgentConfig, Navigator
+    from test_streaming import StreamingFake
+
+    # ~0.4 s of stream after the action keys (the history), 0.1 s of motion, 0.2 s of capture
+    mllm = StreamingFake(_script(), delay_s=0.01)
+    config = AgentConfig(look_ahead=look_ahead, obstacle_memory_steps=0)
+    nav = Navigator(mllm, sensor, robot, config=config)
+    start = time.perf_counter()
+    result = nav.run("Go to the door.")
+    nav.close()
+    return result, time.perf_counter() - start
+
+
+def test_perception_starts_when_the_early_motion_ends_not_when_the_stream_does():
+    ahead, ahead_s = _streaming_run(True, _TimedSensor(0.2), _TimedRobot(0.1))
+    plain, plain_s = _streaming_run(False, _TimedSensor(0.2), _TimedRobot(0.1))
+    assert ahead.stop_called
+    assert plain.stop_called
+    looked = [r for r in ahead.records if any("during its stream" in n for n in r.notes)]
+    assert [r.index for r in looked] == [1, 2, 3]  # each step after an early-acted motion
+    # ... and the decisions are the same either way
+    assert [r.command for r in ahead.records] == [r.command for r in plain.records]
+    assert ahead_s < plain_s - 0.3  # three captures of 0.2 s hidden behind the streams
+
+
+def test_a_camera_fault_during_the_look_ahead_ends_the_episode_with_the_robot_stopped():
+    from fastsmartway import Stop
+
+    sensor, robot = _TimedSensor(0.0, fail_at=(3,)), _TimedRobot(0.0)  # the first look-ahead
+    result, _ = _streaming_run(True, sensor, robot)
+    last = result.records[-1]
+    assert "camera stopped streaming" in (result.done_reason or "")
+    assert last.error_type == "RuntimeError"
+    assert isinstance(robot.commands[-1], Stop)
+    assert not result.stop_called
+
+
+def test_a_motion_fault_of_the_early_action_starts_no_look_ahead():
+    from fastsmartway import Stop
+    from fastsmartway.testing import RecordingRobot
+
+    class Failing(_TimedRobot):
+        def __init__(self):
+            self.inner, self.motion_s = RecordingRobot(fail_at=(1,)), 0.0
+
+    sensor, robot = _TimedSensor(0.0), Failing()
+    result, _ = _streaming_run(True, sensor, robot)
+    assert len(sensor.started) == 1  # the panorama only: its motion failed, nothing looked ahead
+    assert isinstance(robot.commands[-1], Stop)
+    assert "robot" in (result.done_reason or "")

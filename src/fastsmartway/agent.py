@@ -90,6 +90,10 @@ class AgentConfig:
             their own and the step's tags join the observed objects the next step shows
             (docs/latency.md). Only the step wall time changes when the tagger is slower
             than nothing; what the model sees changes as said.
+        look_ahead: with early action (a streaming MLLM), the next frontal step's
+            perception (capture, describe, tag) starts as soon as the motion has ended,
+            while the reply is still streaming; the next prompt is rendered when the reply
+            has ended (docs/latency.md). Off: perception starts with the next ``step()``.
     """
 
     describer: DescriberConfig = field(default_factory=DescriberConfig)
@@ -114,13 +118,15 @@ class AgentConfig:
     structured_output: bool = True
     max_observed_objects: int = 30
     tagging: str = "inline"
+    look_ahead: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.describer, DescriberConfig):
             raise InvalidInputError(
                 f"AgentConfig.describer: expected a DescriberConfig, got {type(self.describer).__name__}"
             )
-        for name in ("fpbr", "fpbr_prediction", "disambiguation", "structured_output"):
+        for name in ("fpbr", "fpbr_prediction", "disambiguation", "structured_output",
+                     "look_ahead"):  # fmt: skip
             _checks.boolean(f"AgentConfig.{name}", getattr(self, name))
         for name, low in (
             ("max_steps", 1),

@@ -225,6 +225,8 @@ class Navigator:
         self._episodes = 0
         self._busy = threading.Lock()
         self._tagging: concurrent.futures.ThreadPoolExecutor | None = None
+        self._looking: concurrent.futures.ThreadPoolExecutor | None = None
+        self._ahead: tuple[tuple[float, ...], concurrent.futures.Future[_Seen]] | None = None
         self._memory: list[ObstacleScan] = []
 
     # -- episode control -----------------------------------------------------------
@@ -269,6 +271,7 @@ class Navigator:
 
     def _reset(self, instruction: str, trace_path: str | os.PathLike[str] | None) -> None:
         self._close_trace()
+        self._drop_look_ahead()
         self._instruction = instruction
         self._state = agent.initial_state()
         self._records = []
@@ -322,9 +325,11 @@ class Navigator:
         """Close the current trace file, if any (an unfinished episode's trace stays readable),
         and end the concurrent tagger's thread (an unfinished tagging is not waited for)."""
         self._close_trace()
-        if self._tagging is not None:
-            self._tagging.shutdown(wait=False, cancel_futures=True)
-            self._tagging = None
+        self._drop_look_ahead()
+        for pool in (self._tagging, self._looking):
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
+        self._tagging = self._looking = None
 
     def __enter__(self) -> Navigator:
         return self
@@ -383,7 +388,12 @@ class Navigator:
         ended_by: str | None = None  # the class of the exception that ended the episode
         try:
             beside = self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
-            seen = self._perceive(yaws, spec.panorama, tag=not beside)
+            ahead = self._take_look_ahead(yaws, spec.panorama)
+            if ahead is not None:  # started while the previous reply was streaming
+                seen = ahead.result()
+                notes.append("perception started as the previous motion ended, during its stream")
+            else:
+                seen = self._perceive(yaws, spec.panorama, tag=not beside)
             seconds.update(seen.seconds)
             notes.extend(seen.notes)
             if beside:  # the tagger works while the model decides (docs/latency.md)
@@ -502,6 +512,36 @@ class Navigator:
             note = f"tagging failed, continuing without object tags: {error_text(err)}"
             return _Tagged([[] for _ in images], (note,), calls, None, self.clock() - t)
 
+    def _look_ahead(self, step: Transition) -> None:
+        """The early motion has ended and the reply is still streaming: start the next
+        frontal step's perception now, when the next step is one (docs/latency.md)."""
+        if not self.config.look_ahead or step.state.phase is not Phase.STEP:
+            return
+        if self._looking is None:
+            self._looking = concurrent.futures.ThreadPoolExecutor(
+                1, thread_name_prefix="fastsmartway-perception"
+            )
+        yaws = tuple(float(y) for y in self.config.frontal_yaws_deg)
+        beside = self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
+        self._ahead = (yaws, self._looking.submit(self._perceive, yaws, False, tag=not beside))
+
+    def _take_look_ahead(
+        self, yaws: Sequence[float], panorama: bool
+    ) -> concurrent.futures.Future[_Seen] | None:
+        """The perception started ahead for this step, or None (none, or for other views)."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            return None
+        if panorama or tuple(float(y) for y in yaws) != ahead[0]:
+            ahead[1].cancel()
+            return None
+        return ahead[1]
+
+    def _drop_look_ahead(self) -> None:
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None:
+            ahead[1].cancel()
+
     def _tagging_pool(self) -> concurrent.futures.ThreadPoolExecutor:
         """The one thread that tags beside the decision (made on first use)."""
         if self._tagging is None:
@@ -610,7 +650,7 @@ class Navigator:
             step = agent.transition(state, seen.description, decision, self.config, clamp_scan)
             early.append((decision, step))
             threading.Thread(
-                target=self._act_into, args=(step.command, motion, failed),
+                target=self._act_into, args=(step.command, motion, failed, step),
                 name="fastsmartway-motion", daemon=True,
             ).start()  # fmt: skip
 
@@ -673,10 +713,16 @@ class Navigator:
         return _Decided(answer, dataclasses.replace(step, state=settled), acted, tuple(notes))
 
     def _act_into(
-        self, command: Any, future: concurrent.futures.Future[_Acted], failed: threading.Event
+        self,
+        command: Any,
+        future: concurrent.futures.Future[_Acted],
+        failed: threading.Event,
+        step: Transition | None = None,
     ) -> None:
         try:
             acted = self._act(command)
+            if acted.error is None and step is not None:
+                self._look_ahead(step)  # before the step's thread learns the motion ended
         except BaseException as err:  # handed to the step's thread, which records it
             failed.set()
             future.set_exception(err)
