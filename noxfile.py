@@ -65,3 +65,5 @@ def bench(session: nox.Session) -> None:
     session.run("python", "benchmarks/bench_safety.py")
     session.run("python", "benchmarks/bench_latency.py")
     session.run("python", "benchmarks/bench_robots.py")
+    session.install("pytest")  # bench_step.py drives the tests' timed Stretch stand-in
+    session.run("python", "benchmarks/bench_step.py")

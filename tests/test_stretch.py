@@ -111,13 +111,19 @@ def camera(body, wall=True):
 
 
 def test_frontal_views_pan_the_head_only():
-    """Yaws +30, 0, -30: the head pans to each and back to 0; the base never turns."""
+    """Yaws +30, 0, -30: the head pans to each, straight ahead first (the order that takes
+    least time: 0, +30, -30 and back is three moves, not four), and back to 0; the views come
+    back in the order asked; the base never turns."""
     body = FakeStretch()
     robot = StretchRobot(body, camera(body))
     views = robot.observe([30.0, 0.0, -30.0])
     assert [v.yaw_deg for v in views] == [30.0, 0.0, -30.0]
     pans = [math.degrees(x) for joint, x in body.head.moves if joint == "head_pan"]
-    assert pans == pytest.approx([30.0, 0.0, -30.0, 0.0])
+    assert sorted(pans[:3]) == pytest.approx([-30.0, 0.0, 30.0])  # each view once
+    travel = sum(abs(b - a) for a, b in zip([0.0, *pans], pans, strict=False))
+    assert travel == pytest.approx(120.0)  # one sweep: no view is visited twice
+    assert pans[-1] == 0.0
+    assert robot.capture_plan([30.0, 0.0, -30.0])[0] != [0, 1, 2]  # left-to-right is slower
     assert body.base.rotations == []
 
 
@@ -241,7 +247,7 @@ def test_the_documented_dry_run_prompts_the_model(monkeypatch, tmp_path, capsys)
         monkeypatch.setenv("FASTSMARTWAY_MODEL", "m")
         monkeypatch.setenv("OPENAI_BASE_URL", server.url)
         monkeypatch.setenv("OPENAI_API_KEY", "k")
-        status = cli.main(["stretch", "Go to the door.", "--dry-run", "--tagger", "none",
+        status = cli.main(["stretch", "Go to the door.", "--dry-run", "--tagger", "none", "--no-stream",
                            "--out", str(tmp_path)])  # fmt: skip
         posts = [r for r in server.requests if r.get("method") != "GET"]
     err = capsys.readouterr().err

@@ -213,3 +213,72 @@ def test_pan_limits_come_from_the_head_joint():
     assert r.pan_limits_deg() == pytest.approx((-226.5, 109.9))
     assert r._head_pan_for(105.0) == pytest.approx(105.0)  # within +109.9
     assert r._head_pan_for(115.0) == pytest.approx(-245.0) or r._head_pan_for(115.0) is None
+
+
+class TimedHead:
+    """stretch_body's head: ``move_to`` starts a trapezoidal pan at the joint's
+    ``params['motion']['default']`` (SE3's: 3.0 rad/s, 8.0 rad/s^2), and the joint's
+    ``wait_until_at_setpoint`` blocks (advances the clock) until the move has ended, integrated
+    in 1 ms steps, as the servo would."""
+
+    def __init__(self, clock, vel=3.0, accel=8.0):
+        self.clock, self.vel, self.accel = clock, vel, accel
+        self.pos = self.v = 0.0
+        self.target = 0.0
+        self.moves = []
+
+    def move_to(self, joint, x_r, v_r=None, a_r=None):
+        if joint == "head_pan":
+            self.target = x_r
+            self.moves.append(math.degrees(x_r))
+
+    def get_joint(self, name):
+        head = self
+
+        class PanJoint(Joint):
+            def __init__(self):
+                self.params = {"motion": {"default": {"vel": head.vel, "accel": head.accel}}}
+
+            def wait_until_at_setpoint(self, timeout=15.0):
+                dt = 0.001
+                for _ in range(int(timeout / dt)):
+                    left = head.target - head.pos
+                    if abs(left) < 1e-4 and abs(head.v) < head.accel * dt:
+                        head.pos, head.v = head.target, 0.0
+                        return True
+                    # the fastest speed from which the servo can still stop at the target
+                    want = math.copysign(min(head.vel, math.sqrt(2 * head.accel * abs(left))), left)
+                    step = head.accel * dt
+                    head.v += max(-step, min(step, want - head.v))
+                    head.pos += head.v * dt
+                    head.clock.sleep(dt)
+                return False
+
+        return PanJoint()
+
+
+def test_the_frontal_capture_takes_the_modelled_time_in_the_fastest_order():
+    """Against a head that pans in time and a camera that delivers a frame every 1/15 s: the
+    capture takes what capture_plan predicts, less the settling and frame waits it budgets, and
+    the chosen order is faster than left-to-right."""
+    clock = Clock()
+    head = TimedHead(clock)
+    body = Body(TimedBase(clock))
+    body.head = head
+
+    def camera(yaw_deg):
+        clock.sleep((math.floor(clock() * 15.0) + 1) / 15.0 - clock())  # the next frame
+        return make_view(yaw_deg, 3.0)
+
+    robot = StretchRobot(body, camera, clock=clock, sleep=clock.sleep, frame_rate_hz=15.0)
+    _, predicted = robot.capture_plan([30.0, 0.0, -30.0])
+    start = clock()
+    robot.observe([30.0, 0.0, -30.0])
+    measured = clock() - start
+    assert measured <= predicted
+    assert predicted - measured <= 3 * (0.1 + 1 / 15.0) + 1e-6
+    # the same three views left to right, as the adapter pans without a plan
+    robot.capture_plan = lambda pans: ([0, 1, 2], 0.0)
+    start = clock()
+    robot.observe([30.0, 0.0, -30.0])
+    assert clock() - start > measured + 0.15

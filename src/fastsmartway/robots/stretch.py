@@ -13,6 +13,7 @@ has only been run against a stand-in of the seam, never on a robot.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -33,6 +34,26 @@ head joint does not report its own (``get_soft_motion_limits()``); yaws beyond i
 DEFAULT_MOTION = {"vel_m": 0.12, "accel_m": 0.12}
 """stretch_body's default base motion profile (``params['motion']['default']``), used when the
 base does not report its params."""
+
+
+DEFAULT_HEAD_MOTION = {"vel": 3.0, "accel": 8.0}
+"""stretch_body's default head_pan profile (``params['motion']['default']``, rad/s and rad/s^2,
+RE2 and SE3), used when the joint does not report its params."""
+
+SETTLE_S = 0.1
+"""Assumed time from reaching a pan setpoint to a still image (servo settling); a model
+assumption, not measured on a robot."""
+
+
+def pan_seconds(degrees: float, vel: float, accel: float) -> float:
+    """The time of a pan move of ``degrees`` under a trapezoidal profile (``vel`` rad/s,
+    ``accel`` rad/s^2): triangular below ``vel^2 / accel`` radians."""
+    d = abs(math.radians(degrees))
+    if d == 0.0:
+        return 0.0
+    if d >= vel * vel / accel:
+        return d / vel + vel / accel
+    return 2.0 * math.sqrt(d / accel)
 
 
 class StretchBody(Protocol):
@@ -178,11 +199,44 @@ class StretchRobot:
             (reachable if self._head_pan_for(float(yaw)) is not None else beyond).append(float(yaw))
         return reachable, beyond
 
+    def head_motion(self) -> tuple[float, float]:
+        """The head pan's (vel rad/s, accel rad/s^2), from the joint's
+        ``params['motion']['default']`` (stretch_body's), else :data:`DEFAULT_HEAD_MOTION`."""
+        joint = self.body.head.get_joint("head_pan")
+        params = getattr(joint, "params", None)
+        motion = DEFAULT_HEAD_MOTION
+        if isinstance(params, dict) and isinstance(params.get("motion"), dict):
+            motion = params["motion"].get("default", DEFAULT_HEAD_MOTION)
+        return float(motion["vel"]), float(motion["accel"])
+
+    def capture_plan(self, pans_deg: Sequence[float]) -> tuple[list[int], float]:
+        """The order to pan to ``pans_deg`` from the head's straight-ahead rest and back that
+        takes least time, and that time in seconds (the head's profile, one settle and one
+        frame period per view): every order of up to five views is tried; more are swept
+        once, in whichever direction is faster."""
+        vel, accel = self.head_motion()
+        per_view = SETTLE_S + self.frame_period_s
+        best: tuple[float, list[int]] | None = None
+        n = len(pans_deg)
+        ascending = sorted(range(n), key=lambda i: pans_deg[i])
+        orders = itertools.permutations(range(n)) if n <= 5 else (ascending, ascending[::-1])
+        for order in orders:
+            path = [0.0, *(pans_deg[i] for i in order), 0.0]
+            moves = sum(pan_seconds(b - a, vel, accel) for a, b in itertools.pairwise(path))
+            total = moves + per_view * len(order)
+            if best is None or total < best[0] - 1e-12:
+                best = (total, list(order))
+        if best is None:
+            return [], 0.0
+        return best[1], best[0]
+
     def observe(self, yaws_deg: Sequence[float]) -> list[View]:
         """Views at ``yaws_deg`` (CCW from the base's heading).
 
         When the head's pan range holds every yaw (the three frontal views), only the head
-        pans. Otherwise (a 12-view panorama: 120 degrees is beyond stretch_body's pan range)
+        pans, visiting the yaws in the order that takes least time (:meth:`capture_plan`:
+        from straight ahead, 0 then one side then the other, not left-to-right); the views
+        come back in the order asked. Otherwise (a 12-view panorama: 120 degrees is beyond stretch_body's pan range)
         the base turns to each yaw with the head straight, and turns back at the end, so the
         heading is the same after the call; a dry run refuses that, as it never moves the base.
         """
@@ -190,14 +244,16 @@ class StretchRobot:
         pans = [self._head_pan_for(y) for y in yaws]
         views: list[View] = []
         if all(p is not None for p in pans):
+            reachable = [float(p) for p in pans if p is not None]
+            order, _ = self.capture_plan(reachable)
+            taken: dict[int, View] = {}
             try:
-                for yaw, pan in zip(yaws, pans, strict=True):
-                    assert pan is not None
-                    self._pan(pan)
-                    views.append(self.capture(yaw))
+                for i in order:
+                    self._pan(reachable[i])  # at once when the head is there already
+                    taken[i] = self.capture(yaws[i])
             finally:
                 self._pan(0.0)
-            return views
+            return [taken[i] for i in range(len(yaws))]
         if self.dry_run:
             raise InvalidInputError(
                 f"yaws {yaws}: beyond the head's pan range, and a dry run does not turn the base"
