@@ -45,6 +45,7 @@ RANKS: dict[str, int] = {
     "habitat": 17,
     "robots": 17,
     "_warmup": 18,
+    "view": 18,
     "cli": 19,
 }
 SHELL_FROM = 16  # ranks from here on are the shell (IO); below it the pure core

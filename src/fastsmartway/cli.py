@@ -75,6 +75,14 @@ def _habitat_flags(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def _image_flags(parser: argparse.ArgumentParser, default: bool) -> None:
+    parser.add_argument(
+        "--images", action=argparse.BooleanOptionalAction, default=default,
+        help="keep each prompt image (JPEG) beside the trace, for fastsmartway view "
+        f"(default {'on' if default else 'off'})",
+    )  # fmt: skip
+
+
 def _tagger_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tagger", choices=("auto", "none", "mllm", "ram"), default="auto",
@@ -116,6 +124,7 @@ def _demo_parser(commands: Any) -> None:
     )
     _mllm_flags(demo)
     _tagger_flags(demo)
+    _image_flags(demo, True)
     _agent_flags(demo)
 
 
@@ -170,6 +179,7 @@ def _eval_parser(commands: Any) -> None:
     _eval_trust_flags(ev)
     _mllm_flags(ev)
     _tagger_flags(ev)
+    _image_flags(ev, True)
     ev.add_argument(
         "--order", choices=("paper", "cache_friendly"), default="paper",
         help="prompt order: the paper's, or the static instructions first (a longer prefix "
@@ -298,8 +308,12 @@ def _robot_parsers(commands: Any) -> None:
                     help="the panorama's yaws, degrees CCW (default: 0,30,...,330; a dry run "
                     "keeps those the head can pan to and says which it skipped)")  # fmt: skip
     st.add_argument("--fps", type=int, default=15, help="the RealSense streams' frame rate")
+    vw = commands.add_parser("view", help="write one episode's trace as a self-contained web page")
+    vw.add_argument("trace", help="a trace (.jsonl) written by demo, eval or stretch")
+    vw.add_argument("-o", "--out", help="the page (default: the trace's name with .html)")
     _mllm_flags(st)
     _tagger_flags(st)
+    _image_flags(st, False)
     _agent_flags(st)
 
 
@@ -319,6 +333,17 @@ def _parser() -> argparse.ArgumentParser:
         help="compile every numba kernel once into numba's cache (for images, CI, worker pools)",
     )
     return parser
+
+
+def _view(args: argparse.Namespace) -> int:
+    from .view import write_episode_page
+
+    trace = Path(args.trace)
+    if trace.is_dir():
+        raise CommandError(f"{trace}: a folder; expected a trace file (.jsonl)")
+    page = write_episode_page(trace, args.out)
+    print(f"Wrote {page}")
+    return 0
 
 
 def _warmup(args: argparse.Namespace) -> int:
@@ -368,9 +393,11 @@ class NavigatorFactory:
         tagger: str = "auto",
         ram: tuple[str, str] | None = None,
         order: str = "paper",
+        keep_images: bool = False,
     ) -> None:
         self.mllm, self.config, self.openai = mllm, config, openai
         self.tagger, self.ram, self.order = tagger, ram, order
+        self.keep_images = keep_images
 
     def _tagger(self, world: Any, model: Any) -> Any:
         from .sim import GroundTruthTagger
@@ -413,7 +440,8 @@ class NavigatorFactory:
         from .render import PromptLibrary
 
         navigator = Navigator(model, body, body, tagger=tagger, config=self.config,
-                              library=PromptLibrary(order=self.order))  # fmt: skip
+                              library=PromptLibrary(order=self.order),
+                              keep_images=self.keep_images)  # fmt: skip
         if self.mllm == "openai":  # this episode's client: closed with its navigator
             weakref.finalize(navigator, model.close)
             navigator.close = _closing(navigator.close, model.close)  # type: ignore[method-assign]
@@ -553,7 +581,9 @@ def _demo(args: argparse.Namespace) -> int:
     episode = generate_episode(scene, args.seed)
     env = ProceduralEnvironment()
     env.reset(episode)
-    navigator: Navigator = NavigatorFactory(choice, config, openai, *_tagging(args))(env)
+    navigator: Navigator = NavigatorFactory(
+        choice, config, openai, *_tagging(args), keep_images=args.images
+    )(env)
     print(
         f"Episode {episode.episode_id} ({len(scene.rooms)} rooms, {episode.geodesic_distance:.1f} m to the goal)"
     )
@@ -752,7 +782,8 @@ def _eval(args: argparse.Namespace) -> int:
         choice, openai = _choose_mllm(args)
         episodes = procedural_episodes(args.episodes or 20, args.seed)
         make_environment, make_navigator = (
-            ProceduralEnvironment, NavigatorFactory(choice, config, openai, *_tagging(args), order=args.order),
+            ProceduralEnvironment, NavigatorFactory(choice, config, openai, *_tagging(args), order=args.order,
+                             keep_images=args.images and not args.no_traces),
         )  # fmt: skip
     model = (
         openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
@@ -835,7 +866,14 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
     return (
         episodes,
         factory,
-        NavigatorFactory(choice, config, openai, *_tagging(args), order=args.order),
+        NavigatorFactory(
+            choice,
+            config,
+            openai,
+            *_tagging(args),
+            order=args.order,
+            keep_images=args.images and not args.no_traces,
+        ),
         choice,
         openai,
     )
@@ -917,7 +955,8 @@ def _stretch(args: argparse.Namespace) -> int:
                 from .tagger import MLLMTagger
 
                 tagger = MLLMTagger(chat)
-            navigator = Navigator(chat, robot, robot, tagger=tagger, config=config, trace_dir=out)
+            navigator = Navigator(chat, robot, robot, tagger=tagger, config=config, trace_dir=out,
+                                  keep_images=args.images)  # fmt: skip
             result = navigator.run(args.instruction)
         for record in result.records:
             t = record.timings
@@ -1257,6 +1296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "prompt": _prompt,
         "warmup": _warmup,
         "habitat-check": _habitat_check,
+        "view": _view,
         "stretch": _stretch,
     }
     try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
+import hashlib
 import os
 import threading
 import time
@@ -34,6 +35,7 @@ from .describe import (
     scan_views,
 )
 from .errors import DecisionParseError, FastSmartWayError, InvalidInputError, NavigationError
+from .images import encode_jpeg
 from .phases import PHASES, Decision, PhaseSpec, ReplyRules, spec_of
 from .protocols import (
     MLLM,
@@ -50,7 +52,7 @@ from .protocols import (
     Usage,
 )
 from .reader import ReplyReader
-from .records import EpisodeResult, StageTimings, StepRecord, TraceWriter
+from .records import EpisodeResult, ImageRef, StageTimings, StepRecord, TraceWriter
 from .render import Observation, PromptLibrary
 
 __all__ = ["Navigator"]
@@ -161,6 +163,9 @@ class Navigator:
         trace_dir: when given, each episode streams a JSONL trace into this
             folder (created if missing) under a name no other navigator uses
             (``episode-<n>-<pid>-<random>.jsonl``), or use ``reset(..., trace_path=...)``.
+        keep_images: with a trace, keep each image of each prompt, as sent (a JPEG), in a
+            folder beside it (``<trace stem>.images/``), referenced from the step record by
+            relative path and SHA-256 (``StepRecord.images``; docs/viewer.md).
         decision_timeout_s: when given, a decision whose MLLM calls (re-asks
             included) take longer fails, with no motion.
         early_action: with a :class:`~fastsmartway.StreamingMLLM` (an
@@ -181,6 +186,7 @@ class Navigator:
         trace_dir: str | os.PathLike[str] | None = None,
         decision_timeout_s: float | None = None,
         early_action: bool = True,
+        keep_images: bool = False,
     ) -> None:
         for name, value, method in (
             ("mllm", mllm, "complete"),
@@ -205,6 +211,7 @@ class Navigator:
         self.clock = clock
         self.library = PromptLibrary() if library is None else library
         self.trace_dir = None if trace_dir is None else os.fspath(trace_dir)
+        self.keep_images = bool(keep_images)
         if decision_timeout_s is not None:
             decision_timeout_s = _checks.non_negative(
                 "decision_timeout_s", decision_timeout_s, "seconds"
@@ -802,6 +809,7 @@ class Navigator:
             yaws_deg=list(yaws),
             sentences=[] if seen is None else list(seen.description.sentences),
             tags=[] if seen is None else seen.tags,
+            images=self._kept_images(prompt, len(self._records), notes),
             tagging_calls=0 if seen is None else seen.tagging_calls,
             tagging_usage=None if seen is None else seen.tagging_usage,
             prompt_chars=0 if prompt is None else prompt.char_count,
@@ -822,6 +830,25 @@ class Navigator:
             done_reason=self._state.done_reason if self._state.done else None,
             error_type=ended_by or failed_by,
         )
+
+    def _kept_images(self, prompt: Prompt | None, index: int, notes: list[str]) -> list[ImageRef]:
+        """The prompt's images written beside the trace, when the navigator keeps them."""
+        if not self.keep_images or self._trace is None or prompt is None:
+            return []
+        folder = self._trace.path.with_suffix(".images")
+        kept = []
+        try:
+            folder.mkdir(exist_ok=True)
+            parts = [part for message in prompt for part in message.images]
+            for k, part in enumerate(parts, start=1):
+                data = part.image if isinstance(part.image, bytes) else encode_jpeg(part.image)
+                name = f"step-{index:03d}-{k:02d}.jpg"
+                (folder / name).write_bytes(data)
+                digest = hashlib.sha256(data).hexdigest()
+                kept.append(ImageRef(path=f"{folder.name}/{name}", sha256=digest, label=part.label))
+        except OSError as err:  # the trace goes on without them, and says so
+            notes.append(f"images not kept beside the trace: {err}")
+        return kept
 
     def _keep(self, record: StepRecord) -> None:
         self._records.append(record)

@@ -36,6 +36,7 @@ from .protocols import Command, MotionResult, Move, Pose, Stop, Usage
 __all__ = [
     "FORMAT",
     "EpisodeResult",
+    "ImageRef",
     "StageTimings",
     "StepRecord",
     "StreamTimings",
@@ -128,6 +129,20 @@ def _phase_name(value: Any) -> Any:
     return value
 
 
+class ImageRef(_Record):
+    """An image of a step's prompt kept beside its trace (``Navigator(keep_images=True)``).
+
+    Attributes:
+        path: relative to the trace's folder (``<trace stem>.images/step-003-02.jpg``).
+        sha256: of the file's bytes (the JPEG as sent, or as encoded for the trace).
+        label: the prompt's label ("Image 2 (go forward)").
+    """
+
+    path: str
+    sha256: str
+    label: str = ""
+
+
 class StepRecord(_Record):
     """Everything one ``Navigator.step()`` did.
 
@@ -137,6 +152,8 @@ class StepRecord(_Record):
         yaws_deg: the yaws observed.
         sentences: the spatial sentences shown.
         tags: the object names per image shown.
+        images: the prompt's images kept beside the trace, in prompt order (empty unless the
+            navigator keeps them).
         tagging_calls: the tagger's calls for this step (0 without a tagger).
         tagging_usage: the tokens those calls spent (a tagger that asks a model), counted
             apart from ``usage`` (the decision's) and added to the run's cost.
@@ -166,6 +183,7 @@ class StepRecord(_Record):
     yaws_deg: list[float]
     sentences: list[str] = Field(default_factory=list)
     tags: list[list[str]] = Field(default_factory=list)
+    images: list[ImageRef] = Field(default_factory=list)
     tagging_calls: int = 0
     tagging_usage: Usage | None = None
     prompt_chars: int = 0

@@ -1,0 +1,209 @@
+"""One episode's trace as a self-contained static page (``fastsmartway view TRACE``).
+
+The page needs no server, no network and no script from elsewhere: the images kept beside the
+trace are embedded as data URIs, the style and the keyboard navigation are inline, so it opens
+from ``file://`` anywhere (docs/viewer.md). Everything from the trace is HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+from .records import FORMAT, StepRecord, Trace, read_trace
+
+__all__ = ["episode_page", "write_episode_page"]
+
+_STYLE = """
+body{font:14px/1.45 system-ui,sans-serif;margin:0;color:#1b1b1b;background:#fafafa}
+header{padding:12px 20px;background:#20303c;color:#fff}
+header h1{font-size:18px;margin:0 0 4px} header p{margin:2px 0}
+main{padding:8px 20px 40px}
+section.step{background:#fff;border:1px solid #ddd;border-radius:6px;margin:14px 0;padding:10px 14px}
+section.step.current{border-color:#2a7ae2;box-shadow:0 0 0 2px #2a7ae233}
+section.step h2{font-size:15px;margin:0 0 8px}
+.views{display:flex;flex-wrap:wrap;gap:8px}
+figure{margin:0;width:180px} figure img{width:180px;height:auto;display:block;border-radius:3px}
+figcaption{font-size:12px;color:#444} .tags{color:#666;font-size:12px}
+table{border-collapse:collapse;margin:6px 0} td,th{border:1px solid #ddd;padding:2px 6px;text-align:left;vertical-align:top}
+.problem{background:#fff0f0;border-left:4px solid #d33;padding:4px 8px;margin:6px 0}
+.note{color:#555} .warn{background:#fff8e1;border-left:4px solid #e0a800;padding:4px 8px}
+pre{white-space:pre-wrap;word-break:break-word;background:#f4f4f4;padding:6px;margin:4px 0}
+.status-Completed{background:#d9f2dd} .status-In\\ Progress{background:#fff3c4} .status-Not\\ Started{background:#eee}
+nav.keys{font-size:12px;color:#ccc}
+"""
+
+_SCRIPT = """
+(function(){
+  var steps = Array.prototype.slice.call(document.querySelectorAll('section.step'));
+  var at = 0;
+  function go(i){
+    if(!steps.length) return;
+    at = Math.max(0, Math.min(steps.length - 1, i));
+    steps.forEach(function(s, k){ s.classList.toggle('current', k === at); });
+    history.replaceState(null, '', '#' + steps[at].id);
+    steps[at].scrollIntoView({block: 'start'});
+  }
+  var start = steps.findIndex(function(s){ return '#' + s.id === location.hash; });
+  go(start < 0 ? 0 : start);
+  document.addEventListener('keydown', function(e){
+    if(e.key === 'ArrowRight' || e.key === 'j'){ go(at + 1); e.preventDefault(); }
+    if(e.key === 'ArrowLeft' || e.key === 'k'){ go(at - 1); e.preventDefault(); }
+  });
+})();
+"""
+
+
+def _e(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _image(folder: Path, ref: Any) -> str:
+    """An ``<img>`` of a kept image, or a line saying why it cannot be shown."""
+    path = folder / ref.path
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return f'<p class="warn">{_e(ref.label)}: {_e(ref.path)} is missing</p>'
+    if hashlib.sha256(data).hexdigest() != ref.sha256:
+        return f'<p class="warn">{_e(ref.label)}: {_e(ref.path)} differs from the recorded one</p>'
+    uri = "data:image/jpeg;base64," + base64.b64encode(data).decode("ascii")
+    return f'<img src="{uri}" alt="{_e(ref.label)}">'
+
+
+def _views(folder: Path, record: StepRecord) -> str:
+    if not record.images:
+        return '<p class="note">No images kept for this step (the run kept none: --images).</p>'
+    figures = []
+    for k, ref in enumerate(record.images):
+        tags = record.tags[k] if k < len(record.tags) else []
+        names = ", ".join(tags) if tags else "no objects recognised"
+        figures.append(f"<figure>{_image(folder, ref)}<figcaption>{_e(ref.label)}"
+                       f'<div class="tags">{_e(names)}</div></figcaption></figure>')  # fmt: skip
+    return f'<div class="views">{"".join(figures)}</div>'
+
+
+def _rows(pairs: list[tuple[str, Any]]) -> str:
+    cells = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in pairs)
+    return f"<table>{cells}</table>"
+
+
+def _decision(dumped: dict[str, Any]) -> str:
+    decision = dumped.get("decision")
+    if not isinstance(decision, dict):
+        return f'<p class="problem">No decision: {_e(dumped.get("failure") or "none")}</p>'
+    keys = ("Selected Image", "Action Option", "Degree", "Safe Distance", "Confuse", "Thought",
+            "Prediction")  # fmt: skip
+    return _rows([(k, decision[k]) for k in keys if k in decision])
+
+
+def _step(folder: Path, record: StepRecord) -> str:
+    dumped = record.model_dump(mode="json")
+    parts = [f'<section class="step" id="step-{record.index}">',
+             f"<h2>Step {record.index} &middot; {_e(record.phase)}</h2>",
+             _views(folder, record)]  # fmt: skip
+    if record.sentences:
+        items = "".join(f"<li>{_e(s)}</li>" for s in record.sentences)
+        parts.append(f'<ul class="sentences">{items}</ul>')
+    parts.append(_decision(dumped))
+    for attempt, problems in enumerate(record.problems, start=1):
+        listed = "; ".join(problems)
+        parts.append(f'<div class="problem">Reply {attempt} unusable, re-asked: {_e(listed)}</div>')
+    facts: list[tuple[str, Any]] = []
+    if record.command is not None:
+        facts.append(("command", json.dumps(dumped.get("command"))))
+    for clamp in dumped.get("clamps") or []:
+        facts.append(("clamp", json.dumps(clamp)))
+    if record.motion is not None:
+        m = record.motion
+        facts.append(("motion", f"turned {m.turned_deg:.1f} deg, moved {m.moved_m:.2f} m"
+                      + (", collided" if m.collided else "")))  # fmt: skip
+    t = record.timings
+    facts.append(("seconds", f"perception {t.perception:.2f}, describe {t.describe:.3f}, tagging "
+                  f"{t.tagging:.2f}, inference {t.inference:.2f}, total {t.total:.2f}"))  # fmt: skip
+    if record.usage is not None:
+        facts.append(("tokens", f"{record.usage.prompt_tokens} in, "
+                      f"{record.usage.completion_tokens} out"))  # fmt: skip
+    parts.append(_rows(facts))
+    parts.extend(f'<p class="note">{_e(n)}</p>' for n in record.notes)
+    for k, reply in enumerate(record.replies, start=1):
+        parts.append(f"<details><summary>Raw reply {k}</summary><pre>{_e(reply)}</pre></details>")
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+def _progress(records: list[StepRecord]) -> str:
+    """The subgoals' status after each decision, as a table (rows: subgoals)."""
+    columns: list[tuple[int, dict[str, str]]] = []
+    for record in records:
+        decision = record.model_dump(mode="json").get("decision")
+        if not isinstance(decision, dict):
+            continue
+        progress = decision.get("Instruction Progress")
+        if progress is None and isinstance(decision.get("Updated History"), dict):
+            progress = decision["Updated History"].get("Instruction Progress")
+        if isinstance(progress, list):
+            columns.append((record.index, {str(p.get("Subgoal")): str(p.get("Status"))
+                                           for p in progress if isinstance(p, dict)}))  # fmt: skip
+    if not columns:
+        return ""
+    subgoals: list[str] = []
+    for _, statuses in columns:
+        subgoals += [s for s in statuses if s not in subgoals]
+    head = "".join(f"<th>{i}</th>" for i, _ in columns)
+    rows = []
+    for goal in subgoals:
+        cells, last = [], ""
+        for _, statuses in columns:
+            last = statuses.get(goal, last)  # the lean profile lists only the changes
+            cells.append(f'<td class="status-{_e(last)}">{_e(last)}</td>')
+        rows.append(f"<tr><th>{_e(goal)}</th>{''.join(cells)}</tr>")
+    return f"<h2>Subgoals after each step</h2><table><tr><th>subgoal</th>{head}</tr>{''.join(rows)}</table>"
+
+
+def episode_page(trace: Trace, folder: Path) -> str:
+    """The page of a trace read back; ``folder`` is the trace's (its images are relative)."""
+    header = trace.header
+    result = trace.result
+    outcome = "unfinished (the trace has no result line)"
+    if result is not None:
+        outcome = f"{result.done_reason}; stop called: {result.stop_called}"
+    banner = ""
+    if header.get("format") != FORMAT:
+        banner = (f'<p class="warn">This trace is in format {_e(header.get("format"))}, not '
+                  f"{_e(FORMAT)}: its steps are shown; kept images, tagger calls and some "
+                  "fields are newer than it.</p>")  # fmt: skip
+    if trace.truncated:
+        banner += '<p class="warn">The trace\'s last line was cut off; it is left out.</p>'
+    config = header.get("config") or {}
+    steps = "\n".join(_step(folder, r) for r in trace.records)
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>fastsmartway episode: {_e(header.get("instruction", ""))[:80]}</title>
+<style>{_STYLE}</style></head>
+<body><header><h1>{_e(header.get("instruction", "(no instruction in the header)"))}</h1>
+<p>Outcome: {_e(outcome)}. {len(trace.records)} steps. MLLM: {_e(header.get("mllm", "?"))},
+tagger: {_e(header.get("tagger", "?"))}, motion profile: {_e(config.get("motion_profile", "?"))}.</p>
+<nav class="keys">Keys: &rarr; or j next step, &larr; or k previous step.</nav></header>
+<main>{banner}{_progress(trace.records)}
+{steps}
+<p class="note">No top-down map on this page yet: the demo's map.png has one.</p>
+</main><script>{_SCRIPT}</script></body></html>
+"""
+
+
+def write_episode_page(trace_path: str | Path, out: str | Path | None = None) -> Path:
+    """Write the page of the trace at ``trace_path`` (by default beside it, ``.html``).
+
+    Raises:
+        TraceError: the trace cannot be read.
+    """
+    path = Path(trace_path)
+    page = Path(out) if out is not None else path.with_suffix(".html")
+    page.write_text(episode_page(read_trace(path), path.parent), encoding="utf-8")
+    return page

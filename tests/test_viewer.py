@@ -1,0 +1,98 @@
+"""The episode page in a real browser: Debian's Chromium, headless, driven by playwright from
+``file://`` (docs/viewer.md). Skipped only where Chromium cannot run; ``.ci/run`` installs it."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from fastsmartway import cli
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--disable-default-apps", "--disable-sync",
+        "--no-first-run", "--metrics-recording-only"]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def browser():
+    playwright = pytest.importorskip("playwright.sync_api")
+    if not Path(CHROMIUM).exists():
+        pytest.skip("no Chromium here (.ci/run installs Debian's chromium)")
+    with playwright.sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    assert cli.main(["demo", "--seed", "3", "--out", str(out)]) == 0
+    assert cli.main(["view", str(out / "trace.jsonl")]) == 0
+    return out
+
+
+def test_the_demo_keeps_its_prompt_images_beside_the_trace(demo):
+    import hashlib
+
+    from fastsmartway.records import read_trace
+
+    trace = read_trace(demo / "trace.jsonl")
+    for record in trace.records:
+        assert len(record.images) == (12 if record.phase != "step" else 3)
+        for ref in record.images:
+            data = (demo / ref.path).read_bytes()
+            assert data[:2] == b"\xff\xd8"  # a JPEG
+            assert hashlib.sha256(data).hexdigest() == ref.sha256
+
+
+def test_the_episode_page_works_from_file_in_chromium(browser, demo, tmp_path):
+    from fastsmartway.records import read_trace
+
+    steps = len(read_trace(demo / "trace.jsonl").records)
+    page = browser.new_page()
+    errors = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    requests = []
+    page.on("request", lambda r: requests.append(r.url))
+    page.goto((demo / "trace.html").as_uri())
+    page.wait_for_load_state("load")
+    assert errors == []
+    assert all(url.startswith(("file:", "data:")) for url in requests)  # nothing from the net
+    assert page.locator("section.step").count() == steps
+    widths = page.eval_on_selector_all("img", "imgs => imgs.map(i => i.complete && i.naturalWidth)")
+    assert widths
+    assert all(w > 0 for w in widths)
+    assert page.evaluate("location.hash") == "#step-0"
+    page.keyboard.press("ArrowRight")
+    assert page.evaluate("location.hash") == "#step-1"
+    assert page.locator("section.step.current").get_attribute("id") == "step-1"
+    page.keyboard.press("k")
+    assert page.evaluate("location.hash") == "#step-0"
+    page.screenshot(path=str(tmp_path / "episode.png"), full_page=False)
+    assert (tmp_path / "episode.png").stat().st_size > 10_000
+    page.close()
+
+
+def test_an_older_trace_says_what_it_cannot_show(demo, tmp_path):
+    import json
+
+    lines = (demo / "trace.jsonl").read_text().splitlines()
+    header = json.loads(lines[0])
+    header["format"] = "fastsmartway-trace/2"
+    old = tmp_path / "old.jsonl"
+    steps = []
+    for line in lines[1:]:
+        obj = json.loads(line)
+        if obj.get("type") == "step":
+            obj["record"].pop("images", None)
+        steps.append(json.dumps(obj))
+    old.write_text("\n".join([json.dumps(header), *steps]) + "\n")
+    assert cli.main(["view", str(old), "-o", str(tmp_path / "old.html")]) == 0
+    text = (tmp_path / "old.html").read_text()
+    assert "This trace is in format fastsmartway-trace/2" in text
+    assert "No images kept for this step" in text
