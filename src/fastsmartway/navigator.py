@@ -117,6 +117,15 @@ class _Tagged:
     seconds: float
 
 
+def _check_injected(**parts: tuple[Any, str]) -> None:
+    """Each injected part has its method."""
+    for name, (value, method) in parts.items():
+        if not callable(getattr(value, method, None)):
+            raise InvalidInputError(
+                f"{name}: expected an object with a {method}() method, got {value!r}"
+            )
+
+
 def _images_of(views: Sequence[View]) -> list[Any]:
     return [view.rgb for view in views]
 
@@ -188,15 +197,8 @@ class Navigator:
         early_action: bool = True,
         keep_images: bool = False,
     ) -> None:
-        for name, value, method in (
-            ("mllm", mllm, "complete"),
-            ("sensor", sensor, "observe"),
-            ("robot", robot, "execute"),
-        ):
-            if not callable(getattr(value, method, None)):
-                raise InvalidInputError(
-                    f"{name}: expected an object with a {method}() method, got {value!r}"
-                )
+        _check_injected(mllm=(mllm, "complete"), sensor=(sensor, "observe"),
+                        robot=(robot, "execute"))  # fmt: skip
         self.mllm = mllm
         self.sensor = sensor
         self.robot = robot
@@ -234,6 +236,7 @@ class Navigator:
         self._tagging: concurrent.futures.ThreadPoolExecutor | None = None
         self._looking: concurrent.futures.ThreadPoolExecutor | None = None
         self._ahead: tuple[tuple[float, ...], concurrent.futures.Future[_Seen]] | None = None
+        self._pending_tags: concurrent.futures.Future[_Tagged] | None = None
         self._memory: list[ObstacleScan] = []
 
     # -- episode control -----------------------------------------------------------
@@ -390,30 +393,20 @@ class Navigator:
         seen: _Seen | None = None
         prompt: Prompt | None = None
         decided: _Decided | None = None
-        pending: concurrent.futures.Future[_Tagged] | None = None
         interrupt: BaseException | None = None
         ended_by: str | None = None  # the class of the exception that ended the episode
         try:
-            beside = self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
-            ahead = self._take_look_ahead(yaws, spec.panorama)
-            if ahead is not None:  # started while the previous reply was streaming
-                seen = ahead.result()
-                notes.append("perception started as the previous motion ended, during its stream")
-            else:
-                seen = self._perceive(yaws, spec.panorama, tag=not beside)
+            seen = self._look(yaws, spec.panorama, notes)
             seconds.update(seen.seconds)
             notes.extend(seen.notes)
-            if beside:  # the tagger works while the model decides (docs/latency.md)
-                pending = self._tagging_pool().submit(self._run_tagger, _images_of(seen.views))
             # the prompt's observed objects are those of the steps before this one (the
             # paper's "contextual information from the previous step"); this step's tags are
             # shown with its images (inline) and join the observed objects for the next step
             prompt, seconds["prompt"] = self._render(state, seen)
             decided = self._decide(prompt, spec, state, seen)
             notes.extend(decided.notes)
-            if pending is not None:
-                seen = self._collect_tags(pending, seen, decided.step.state.done, notes)
-                pending = None
+            if self._pending_tags is not None:
+                seen = self._collect_tags(seen, decided.step.state.done, notes)
                 seconds["tagging"] = seen.seconds.get("tagging", 0.0)
             self._state = agent.observe_objects(
                 decided.step.state, seen.tags, self.config.max_observed_objects
@@ -431,8 +424,9 @@ class Navigator:
         except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
             ended_by = type(err).__name__
             self._end(notes, f"internal error: {error_text(err)}", stop=True)
-        if pending is not None:  # the episode ended before its tags were collected
-            pending.cancel()
+        if self._pending_tags is not None:  # the episode ended before its tags were collected
+            self._pending_tags.cancel()
+            self._pending_tags = None
             notes.append("tagging abandoned: the episode ended before its tags were needed")
         record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by)
         self._keep(record)
@@ -496,6 +490,22 @@ class Navigator:
         return _Seen(views, description, obstacles, tagged.tags, tagged.notes, seconds,
                      tagged.calls, tagged.usage)  # fmt: skip
 
+    def _look(self, yaws: Sequence[float], panorama: bool, notes: list[str]) -> _Seen:
+        """This step's views: the perception started ahead (during the previous reply's
+        stream) or now; with tags beside the decision, the tagger is started on them."""
+        beside = self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
+        ahead = self._take_look_ahead(yaws, panorama)
+        if ahead is not None:  # started while the previous reply was streaming
+            seen = ahead.result()
+            notes.append("perception started as the previous motion ended, during its stream")
+        else:
+            seen = self._perceive(yaws, panorama, tag=not beside)
+        if beside:  # the tagger works while the model decides (docs/latency.md)
+            self._pending_tags = self._tagging_pool().submit(
+                self._run_tagger, _images_of(seen.views)
+            )
+        return seen
+
     def _run_tagger(self, images: list[Any]) -> _Tagged:
         """The images' tags, with notes, the tagger's calls (0 for NoTagger), its usage (a
         tagger that asks a model says it in ``last_usage``) and its seconds. Never raises: a
@@ -557,15 +567,11 @@ class Navigator:
             )
         return self._tagging
 
-    def _collect_tags(
-        self,
-        pending: concurrent.futures.Future[_Tagged],
-        seen: _Seen,
-        done: bool,
-        notes: list[str],
-    ) -> _Seen:
+    def _collect_tags(self, seen: _Seen, done: bool, notes: list[str]) -> _Seen:
         """The step's tags from the concurrent tagger, once the decision is in. At the
         episode's end they are not waited for (nothing would read them)."""
+        pending, self._pending_tags = self._pending_tags, None
+        assert pending is not None
         if done and not pending.done():
             pending.cancel()
             notes.append("tagging abandoned: the episode ended before its tags were needed")

@@ -154,6 +154,19 @@ def _ram_tags(text: str, max_tags: int) -> list[str]:
     return kept[:max_tags]
 
 
+def _ram_settings(weights: str | Path, variant: str, image_size: int, vit: str) -> Path:
+    """The weights' path, once it and the settings are known to be ones RAM has."""
+    path = Path(weights)
+    if not path.is_file():
+        raise InvalidInputError(f"--ram-weights {path}: no such file; {RAM_INSTALL}")
+    choices = (("variant", variant, ("ram_plus", "ram")), ("image_size", image_size, (384, 224)),
+               ("vit", vit, ("swin_l", "swin_b")))  # fmt: skip
+    for label, value, allowed in choices:
+        if value not in allowed:
+            raise InvalidInputError(f"RAM {label}: expected one of {allowed}, got {value!r}")
+    return path
+
+
 class RAMTagger:
     """A :class:`~fastsmartway.Tagger` running RAM or RAM++ (Recognize Anything), the paper's
     object tagger, on each image.
@@ -206,14 +219,7 @@ class RAMTagger:
                 have, the package (or torch) is not installed, or loading failed (the
                 message names the weights).
         """
-        path = Path(weights)
-        if not path.is_file():
-            raise InvalidInputError(f"--ram-weights {path}: no such file; {RAM_INSTALL}")
-        choices = (("variant", variant, ("ram_plus", "ram")), ("image_size", image_size, (384, 224)),
-                   ("vit", vit, ("swin_l", "swin_b")))  # fmt: skip
-        for label, value, allowed in choices:
-            if value not in allowed:
-                raise InvalidInputError(f"RAM {label}: expected one of {allowed}, got {value!r}")
+        path = _ram_settings(weights, variant, image_size, vit)
         try:
             import ram
             import ram.models

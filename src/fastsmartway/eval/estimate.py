@@ -145,8 +145,6 @@ def estimate_run(
     Raises:
         InvalidInputError: a count below 1, or the ``tokens`` extra is missing.
     """
-    from ..tokens import count_prompt_tokens, shared_prefix_tokens
-
     for name, value in (
         ("episodes", episodes),
         ("runs", runs),
@@ -158,29 +156,13 @@ def estimate_run(
     out = []
     for profile in profiles:
         walked = _walk(profile, sample_episodes, order, config)
-        inputs: list[int] = []
-        cached: list[int] = []
-        for prompts in walked:
-            for k, prompt in enumerate(prompts):
-                inputs.append(count_prompt_tokens(prompt).total)
-                shared = shared_prefix_tokens(prompts[: k + 1]) if k else 0
-                cached.append(cacheable_tokens(shared))
+        inputs, cached = _step_tokens(walked)
         if not inputs:
             raise InvalidInputError("the oracle's episodes made no frontal step: nothing to count")
         steps = statistics.fmean(len(p) + 1 for p in walked) * length_scale  # + the panorama
-        tagging = 0.0
-        if mllm_tagger:
-            first = next(prompts[0] for prompts in walked if prompts)
-            images = tuple(part.image for message in first for part in message.images)
-            tag_prompt = PromptLibrary().render_tagging(TaggingContext(images[:3]))
-            tagging = count_prompt_tokens(tag_prompt).total + 3 * TAG_REPLY_TOKENS_PER_IMAGE
+        tagging, tag_usd = _tagging_cost(walked, price) if mllm_tagger else (0.0, 0.0)
         reply = REPLY_TOKENS[profile]
         mean_in, mean_cached = statistics.fmean(inputs), statistics.fmean(cached)
-        tag_usd = 0.0
-        if mllm_tagger:
-            tag_in = tagging - 3 * TAG_REPLY_TOKENS_PER_IMAGE
-            tag_usd = (tag_in * price.input_per_m
-                       + 3 * TAG_REPLY_TOKENS_PER_IMAGE * price.output_per_m) / 1e6  # fmt: skip
         plain = (mean_in * price.input_per_m + reply * price.output_per_m) / 1e6 + tag_usd
         with_cache = ((mean_in - mean_cached) * price.input_per_m
                       + mean_cached * price.cached_input_per_m
@@ -192,6 +174,33 @@ def estimate_run(
             tagging, plain, with_cache, episodes, runs,
         ))  # fmt: skip
     return out
+
+
+def _step_tokens(walked: list[list[Prompt]]) -> tuple[list[int], list[int]]:
+    """Each step prompt's tokens, and what of it a server caches (its prefix shared with the
+    episode's earlier step prompts)."""
+    from ..tokens import count_prompt_tokens, shared_prefix_tokens
+
+    inputs: list[int] = []
+    cached: list[int] = []
+    for prompts in walked:
+        for k, prompt in enumerate(prompts):
+            inputs.append(count_prompt_tokens(prompt).total)
+            shared = shared_prefix_tokens(prompts[: k + 1]) if k else 0
+            cached.append(cacheable_tokens(shared))
+    return inputs, cached
+
+
+def _tagging_cost(walked: list[list[Prompt]], price: Price) -> tuple[float, float]:
+    """Tokens and dollars of one MLLM tagging call on a frontal step's three images."""
+    from ..tokens import count_prompt_tokens
+
+    first = next(prompts[0] for prompts in walked if prompts)
+    images = tuple(part.image for message in first for part in message.images)
+    prompt_tokens = count_prompt_tokens(PromptLibrary().render_tagging(TaggingContext(images[:3])))
+    reply = 3 * TAG_REPLY_TOKENS_PER_IMAGE
+    usd = (prompt_tokens.total * price.input_per_m + reply * price.output_per_m) / 1e6
+    return float(prompt_tokens.total + reply), usd
 
 
 def table(estimates: Sequence[CostEstimate], model: str) -> str:

@@ -180,22 +180,7 @@ def read_depth_bag(
         DatasetError: the bag cannot be opened or read (rosbags' own errors, a corrupt
             database), or a message does not deserialise.
     """
-    try:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
-    except ImportError as err:
-        raise InvalidInputError(
-            "reading bags needs the optional package: pip install 'fastsmartway[ros]' (rosbags)"
-        ) from err
-    from ..errors import DatasetError
-
-    try:
-        reader = AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-        reader.open()
-    except Exception as err:  # rosbags raises its own error types for a bad bag
-        raise DatasetError(
-            f"{path}: not a readable rosbag2 / MCAP recording: {type(err).__name__}: {err}"
-        ) from err
+    reader = _open_bag(path)
     try:
         wanted = _bag_connections(path, reader, ((depth_topic, _IMAGE), (info_topic, _INFO)))
         intrinsics: Intrinsics | None = None
@@ -221,6 +206,27 @@ def read_depth_bag(
     finally:
         with contextlib.suppress(Exception):  # a reader that failed mid-read closes as it can
             reader.close()
+
+
+def _open_bag(path: str | Path) -> Any:
+    """An opened ``rosbags`` reader of the bag at ``path``."""
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError as err:
+        raise InvalidInputError(
+            "reading bags needs the optional package: pip install 'fastsmartway[ros]' (rosbags)"
+        ) from err
+    from ..errors import DatasetError
+
+    try:
+        reader = AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except Exception as err:  # rosbags raises its own error types for a bad bag
+        raise DatasetError(
+            f"{path}: not a readable rosbag2 / MCAP recording: {type(err).__name__}: {err}"
+        ) from err
+    return reader
 
 
 def _bag_connections(path: str | Path, reader: Any, topics: Any) -> list[Any]:
