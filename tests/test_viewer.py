@@ -96,3 +96,32 @@ def test_an_older_trace_says_what_it_cannot_show(demo, tmp_path):
     text = (tmp_path / "old.html").read_text()
     assert "This trace is in format fastsmartway-trace/2" in text
     assert "No images kept for this step" in text
+
+
+def test_the_map_has_a_title_band_a_legend_and_unclipped_labels(tmp_path):
+    """A title band with the outcome, a legend band, a scale bar; a label at the image's edge is
+    moved inside it rather than cut."""
+    from PIL import Image, ImageDraw
+
+    from fastsmartway import sim
+    from fastsmartway.sim import maps
+
+    scene = sim.generate_scene(3)
+    episode = sim.generate_episode(scene, 3)
+    maps.draw_map(scene, tmp_path / "map.png", episode=episode, title="Episode 3: success")
+    with Image.open(tmp_path / "map.png") as image:
+        rgb = image.convert("RGB")
+        assert rgb.getpixel((2, 2)) == (32, 48, 60)  # the title band
+        assert rgb.getpixel((2, rgb.height - 2)) == (245, 245, 245)  # the legend band
+    canvas = Image.new("RGB", (100, 40), "white")
+    draw = ImageDraw.Draw(canvas)
+    maps._label(draw, (98.0, 20.0), "refrigerator", canvas.size, font=maps.font(11), fill="black")
+    box = canvas.convert("L").point(lambda v: 255 if v < 128 else 0).getbbox()
+    assert box is not None
+    assert box[2] < 100  # the text's right edge is inside the image
+
+
+def test_plot_ticks_are_round_numbers():
+    from fastsmartway.sim.maps import nice_step
+
+    assert [nice_step(v) for v in (1.9, 4.2, 10.0, 37.0, 0.3)] == [0.5, 1.0, 2.0, 10.0, 0.1]

@@ -610,7 +610,10 @@ def _demo(args: argparse.Namespace) -> int:
         f"OSR {m['oracle_success']:.0f}"
     )
     agent = [habitat_to_world(p)[:2] for p in positions]
-    draw_map(scene, out / "map.png", episode=episode, agent_path=agent)
+    outcome = "success" if m["success"] else "failure"
+    title = (f"Episode {episode.episode_id}: {outcome} ({result.done_reason}); NE "
+             f"{m['navigation_error']:.2f} m, {len(result.records)} steps")  # fmt: skip
+    draw_map(scene, out / "map.png", episode=episode, agent_path=agent, title=title)
     (out / "scene.json").write_text(scene.to_json())
     print(f"Wrote {out / 'trace.jsonl'}, {out / 'map.png'} and {out / 'scene.json'}")
     if "AuthenticationError" in (result.done_reason or ""):
@@ -1120,27 +1123,49 @@ def _describe_bag(args: argparse.Namespace) -> int:
 
 
 def _plot_distances(rows: list[Any], path: str) -> None:
-    """The five frontal distances over time as a line chart (Pillow), one colour a direction."""
+    """The five frontal distances over time as a line chart (Pillow): axes with ticks and
+    units, a title and a legend of the five directions."""
     from PIL import Image, ImageDraw
 
-    width, height, pad = 720, 360, 40
+    from .sim.maps import font, nice_step
+
+    width, height = 760, 380
+    left, right, top, bottom = 60, 190, 40, 44
     image = Image.new("RGB", (width, height), "white")
     draw = ImageDraw.Draw(image)
+    face, big = font(11), font(13)
     t_end = max(rows[-1][0], 1e-9)
-    top = max((d for _, ds, _ in rows for d in ds if d is not None), default=1.0)
+    d_top = max((d for _, ds, _ in rows for d in ds if d is not None), default=1.0) or 1.0
     colours = ["#1f77b4", "#2ca02c", "#000000", "#ff7f0e", "#d62728"]
+    x1, y1 = width - right, height - bottom
 
     def xy(t: float, d: float) -> tuple[float, float]:
-        return pad + (width - 2 * pad) * t / t_end, height - pad - (height - 2 * pad) * d / top
+        return left + (x1 - left) * t / t_end, y1 - (y1 - top) * d / d_top
 
-    draw.line([(pad, height - pad), (width - pad, height - pad)], fill="gray")
-    draw.line([(pad, pad), (pad, height - pad)], fill="gray")
-    draw.text((pad, 8), f"frontal distances over {t_end:.1f} s (max {top:.1f} m)", fill="black")
+    draw.text((left, 8), f"Frontal distances over {t_end:.1f} s of the recording", font=big,
+              fill="black")  # fmt: skip
+    for value, horizontal in ((t_end, True), (d_top, False)):
+        step = nice_step(value)
+        for k in range(int(value / step + 1e-9) + 1):
+            tick = k * step
+            if horizontal:
+                x, _ = xy(tick, 0.0)
+                draw.line([(x, y1), (x, y1 + 4)], fill="gray")
+                draw.text((x - 8, y1 + 6), f"{tick:g}", font=face, fill="black")
+            else:
+                _, y = xy(0.0, tick)
+                draw.line([(left - 4, y), (x1, y)], fill="#e6e6e6")
+                draw.text((left - 34, y - 6), f"{tick:g}", font=face, fill="black")
+    draw.line([(left, y1), (x1, y1)], fill="gray")
+    draw.line([(left, top), (left, y1)], fill="gray")
+    draw.text(((left + x1) / 2 - 20, y1 + 22), "time (s)", font=face, fill="black")
+    draw.text((left + 6, top - 4), "distance (m)", font=face, fill="black")
     for k, colour in enumerate(colours):
         points = [xy(t, ds[k]) for t, ds, _ in rows if ds[k] is not None]
         if len(points) > 1:
             draw.line(points, fill=colour, width=2)
-        draw.text((width - pad - 150, pad + 14 * k), rows[0][2][k], fill=colour)
+        draw.line([(x1 + 14, top + 8 + 18 * k), (x1 + 32, top + 8 + 18 * k)], fill=colour, width=3)
+        draw.text((x1 + 38, top + 2 + 18 * k), rows[0][2][k], font=face, fill=colour)
     image.save(path)
 
 
