@@ -125,3 +125,36 @@ def test_plot_ticks_are_round_numbers():
     from fastsmartway.sim.maps import nice_step
 
     assert [nice_step(v) for v in (1.9, 4.2, 10.0, 37.0, 0.3)] == [0.5, 1.0, 2.0, 10.0, 0.1]
+
+
+def test_the_evaluation_report_page_links_every_episode_and_sorts(browser, tmp_path):
+    out = tmp_path / "eval"
+    assert cli.main(["eval", "--episodes", "3", "--mllm", "oracle", "--no-progress",
+                     "--out", str(out)]) == 0  # fmt: skip
+    page = browser.new_page()
+    errors = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto((out / "report.html").as_uri())
+    assert errors == []
+    assert page.locator("#episodes tbody tr").count() == 3
+    assert page.locator("svg").count() == 5  # matplotlib's figures, inline
+    links = page.eval_on_selector_all("#episodes a", "as => as.map(a => a.href)")
+    assert len(links) == 3
+    ne = "Array.from(document.querySelectorAll('#episodes tbody tr')).map(r => parseFloat(r.cells[3].dataset.v))"
+    page.click("#episodes th:nth-child(4)")
+    ascending = page.evaluate(ne)
+    assert ascending == sorted(ascending)
+    page.click("#episodes th:nth-child(4)")
+    assert page.evaluate(ne) == sorted(ascending, reverse=True)
+    page.check("#errors-only")  # no errors in this run: every row is hidden
+    assert page.locator("#episodes tbody tr:visible").count() == 0
+    page.screenshot(path=str(tmp_path / "report.png"), full_page=True)
+    for link in links:
+        episode = browser.new_page()
+        episode.goto(link)
+        assert episode.locator("section.step").count() > 0
+        widths = episode.eval_on_selector_all("img", "imgs => imgs.map(i => i.naturalWidth)")
+        assert all(w > 0 for w in widths)
+        episode.close()
+    page.close()

@@ -809,8 +809,11 @@ def _eval(args: argparse.Namespace) -> int:
     if hasattr(make_environment, "close"):
         make_environment.close()  # a habitat bridge's process ends here
     json_path, md_path = report.write(out)
+    from .view import write_report_pages
+
+    html_path = write_report_pages(report, out)
     print(report.markdown())
-    print(f"Wrote {json_path}, {md_path} and {out / 'results.jsonl'}")
+    print(f"Wrote {json_path}, {md_path}, {html_path} and {out / 'results.jsonl'}")
     return _eval_status(report)
 
 

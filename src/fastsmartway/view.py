@@ -16,7 +16,7 @@ from typing import Any
 
 from .records import FORMAT, StepRecord, Trace, read_trace
 
-__all__ = ["episode_page", "write_episode_page"]
+__all__ = ["episode_page", "report_page", "write_episode_page", "write_report_pages"]
 
 _STYLE = """
 body{font:14px/1.45 system-ui,sans-serif;margin:0;color:#1b1b1b;background:#fafafa}
@@ -207,3 +207,141 @@ def write_episode_page(trace_path: str | Path, out: str | Path | None = None) ->
     page = Path(out) if out is not None else path.with_suffix(".html")
     page.write_text(episode_page(read_trace(path), path.parent), encoding="utf-8")
     return page
+
+
+_SORT_SCRIPT = """
+(function(){
+  var table = document.getElementById('episodes');
+  if(!table) return;
+  var body = table.tBodies[0];
+  Array.prototype.forEach.call(table.tHead.rows[0].cells, function(th, col){
+    th.addEventListener('click', function(){
+      var rows = Array.prototype.slice.call(body.rows);
+      var asc = th.getAttribute('data-order') !== 'asc';
+      rows.sort(function(a, b){
+        var x = a.cells[col].getAttribute('data-v'), y = b.cells[col].getAttribute('data-v');
+        var nx = parseFloat(x), ny = parseFloat(y);
+        var c = (!isNaN(nx) && !isNaN(ny)) ? nx - ny : String(x).localeCompare(String(y));
+        return asc ? c : -c;
+      });
+      rows.forEach(function(r){ body.appendChild(r); });
+      th.setAttribute('data-order', asc ? 'asc' : 'desc');
+    });
+  });
+  var only = document.getElementById('errors-only');
+  only.addEventListener('change', function(){
+    Array.prototype.forEach.call(body.rows, function(r){
+      r.style.display = (only.checked && !r.classList.contains('error')) ? 'none' : '';
+    });
+  });
+})();
+"""
+
+
+def _figures(rows: list[Any]) -> str:
+    """The report's figures as inline SVG, drawn with matplotlib (the ``plots`` extra), or a
+    line saying how to get them."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return ('<p class="note">Figures need matplotlib: pip install '
+                "'fastsmartway[plots]'.</p>")  # fmt: skip
+    import io
+
+    ok = [r for r in rows if r.error is None]
+    figures = []
+    panels: tuple[tuple[str, Any, str], ...] = (
+        ("Navigation error (m)", [r.navigation_error for r in ok if r.navigation_error is not None
+                                  and r.navigation_error < float("inf")], "hist"),
+        ("Steps per episode", [r.steps for r in rows], "hist"),
+        ("Seconds per step", {"perception": [r.perception_s for r in rows],
+                              "inference": [r.inference_s for r in rows],
+                              "total": [r.step_total_s for r in rows]}, "box"),
+        ("Tokens per episode", [r.total_tokens for r in rows], "hist"),
+        ("Cost per episode ($)", [r.cost_usd for r in rows if r.cost_usd is not None], "hist"),
+    )  # fmt: skip
+    for title, data, kind in panels:
+        fig, ax = plt.subplots(figsize=(4.2, 2.8))
+        if kind == "box" and isinstance(data, dict):
+            ax.boxplot(list(data.values()))
+            ax.set_xticks(range(1, len(data) + 1), list(data))
+        elif data:
+            ax.hist(data, bins=min(20, max(1, len(set(data)))), color="#2a7ae2")
+        else:
+            ax.text(0.5, 0.5, "nothing to show", ha="center", va="center", transform=ax.transAxes)
+        ax.set_title(title)
+        fig.tight_layout()
+        buffer = io.StringIO()
+        fig.savefig(buffer, format="svg")
+        plt.close(fig)
+        svg = buffer.getvalue()
+        figures.append(f'<div class="figure">{svg[svg.index("<svg") :]}</div>')
+    return f'<div class="views">{"".join(figures)}</div>'
+
+
+def report_page(report: Any, pages: dict[str, str]) -> str:
+    """The evaluation report as a self-contained page: the metrics under both success rules,
+    a sortable per-episode table (errors filterable) whose rows link to the episode pages
+    (``pages``: a row's trace -> the page's path relative to the report), and figures."""
+    metrics = ("success", "spl", "ndtw", "sdtw", "oracle_success", "navigation_error",
+               "path_length")  # fmt: skip
+    head = "".join(f"<th>{_e(m)}</th>" for m in metrics)
+    means = "".join(
+        f"<td>{report.aggregate.get(m, {}).get('mean', float('nan')):.4f}</td>" for m in metrics
+    )
+    rules = "".join(
+        f"<tr><th>{_e(name)}</th><td>{v['success']:.4f}</td><td>{v['spl']:.4f}</td>"
+        f"<td>{v['sdtw']:.4f}</td></tr>"
+        for name, v in report.other_rules.items()
+    )
+    columns = ("episode", "run", "success", "NE (m)", "SPL", "nDTW", "steps", "tokens", "cost ($)",
+               "error")  # fmt: skip
+    body = []
+    for r in report.rows:
+        link = pages.get(r.trace or "")
+        name = f'<a href="{_e(link)}">{_e(r.episode_id)}</a>' if link else _e(r.episode_id)
+        values = (r.episode_id, r.run, r.success, r.navigation_error, r.spl, r.ndtw, r.steps,
+                  r.total_tokens, r.cost_usd, r.error_type or "")  # fmt: skip
+        shown = [name, *(_e("-" if v is None else (f"{v:.3f}" if isinstance(v, float) else v))
+                         for v in values[1:])]  # fmt: skip
+        cells = "".join(f'<td data-v="{_e("" if v is None else v)}">{s}</td>'
+                        for v, s in zip(values, shown, strict=True))  # fmt: skip
+        body.append(f'<tr class="{"error" if r.error else "ok"}">{cells}</tr>')
+    title = f"fastsmartway evaluation: {report.episodes} episodes x {report.runs} run(s)"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>
+<style>{_STYLE} .figure{{width:430px}} .figure svg{{width:100%;height:auto}} th{{cursor:pointer}}
+tr.error td{{background:#fff0f0}}</style></head>
+<body><header><h1>{_e(title)}</h1><p>{report.finished} finished, {report.errors} errors (not
+scored); headline rule: {_e(report.protocol or "custom")}; DTW {_e(report.dtw)}.</p></header>
+<main><h2>Metrics (fractions; NE and TL in metres)</h2>
+<table><tr>{head}</tr><tr>{means}</tr></table>
+<h2>Under both success rules, from the same rows</h2>
+<table><tr><th>rule</th><th>SR</th><th>SPL</th><th>SDTW</th></tr>{rules}</table>
+<h2>Figures</h2>{_figures(report.rows)}
+<h2>Episodes</h2>
+<label><input type="checkbox" id="errors-only"> errors only</label> (click a column to sort)
+<table id="episodes"><thead><tr>{"".join(f"<th>{_e(c)}</th>" for c in columns)}</tr></thead>
+<tbody>{"".join(body)}</tbody></table>
+</main><script>{_SORT_SCRIPT}</script></body></html>
+"""
+
+
+def write_report_pages(report: Any, folder: str | Path) -> Path:
+    """Write each traced episode's page beside its trace and ``report.html`` into ``folder``
+    (the eval's output folder, where its rows' traces are relative to)."""
+    out = Path(folder)
+    pages: dict[str, str] = {}
+    for row in report.rows:
+        if row.trace and row.trace not in pages and (out / row.trace).is_file():
+            try:
+                page = write_episode_page(out / row.trace)
+            except Exception:  # a trace that cannot be read gets no page; its row says so
+                continue
+            pages[row.trace] = page.relative_to(out).as_posix()
+    path = out / "report.html"
+    path.write_text(report_page(report, pages), encoding="utf-8")
+    return path
