@@ -27,6 +27,7 @@ section.step{background:#fff;border:1px solid #ddd;border-radius:6px;margin:14px
 section.step.current{border-color:#2a7ae2;box-shadow:0 0 0 2px #2a7ae233}
 section.step h2{font-size:15px;margin:0 0 8px}
 .views{display:flex;flex-wrap:wrap;gap:8px}
+img.map{max-width:100%;border:1px solid #ddd}
 figure{margin:0;width:180px} figure img{width:180px;height:auto;display:block;border-radius:3px}
 figcaption{font-size:12px;color:#444} .tags{color:#666;font-size:12px}
 table{border-collapse:collapse;margin:6px 0} td,th{border:1px solid #ddd;padding:2px 6px;text-align:left;vertical-align:top}
@@ -165,6 +166,31 @@ def _progress(records: list[StepRecord]) -> str:
     return f"<h2>Subgoals after each step</h2><table><tr><th>subgoal</th>{head}</tr>{''.join(rows)}</table>"
 
 
+def _map(trace: Trace, folder: Path) -> str:
+    """The top-down map with the robot's path (its reported poses) when the scene is known: a
+    ``scene.json`` beside the trace (the demo writes one); else a line saying why not."""
+    scene_file = folder / "scene.json"
+    poses = [(r.pose.x, r.pose.y) for r in trace.records if r.pose is not None]
+    if not scene_file.is_file() or len(poses) < 2:
+        return ('<p class="note">No top-down map: the trace\'s folder has no scene.json (the '
+                "demo's has), or the robot reported no poses.</p>")  # fmt: skip
+    import tempfile
+
+    from .sim import Scene
+    from .sim.maps import draw_map
+
+    try:
+        scene = Scene.from_json(scene_file.read_text(encoding="utf-8"))
+        with tempfile.TemporaryDirectory() as tmp:
+            target = Path(tmp) / "map.png"
+            draw_map(scene, target, agent_path=poses, title="The path the robot reported")
+            data = target.read_bytes()
+    except Exception as err:  # a foreign or damaged scene file: the page says so
+        return f'<p class="warn">No top-down map: {_e(scene_file)}: {_e(err)}</p>'
+    uri = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+    return f'<h2>Map</h2><img class="map" src="{uri}" alt="top-down map with the path">'
+
+
 def episode_page(trace: Trace, folder: Path) -> str:
     """The page of a trace read back; ``folder`` is the trace's (its images are relative)."""
     header = trace.header
@@ -192,7 +218,7 @@ tagger: {_e(header.get("tagger", "?"))}, motion profile: {_e(config.get("motion_
 <nav class="keys">Keys: &rarr; or j next step, &larr; or k previous step.</nav></header>
 <main>{banner}{_progress(trace.records)}
 {steps}
-<p class="note">No top-down map on this page yet: the demo's map.png has one.</p>
+{_map(trace, folder)}
 </main><script>{_SCRIPT}</script></body></html>
 """
 
