@@ -155,6 +155,7 @@ def test_the_evaluation_report_page_links_every_episode_and_sorts(browser, tmp_p
         episode = browser.new_page()
         episode.goto(link)
         assert episode.locator("section.step").count() > 0
+        assert episode.locator("img.map").count() == 1  # the scene eval wrote beside the trace
         widths = episode.eval_on_selector_all("img", "imgs => imgs.map(i => i.naturalWidth)")
         assert all(w > 0 for w in widths)
         episode.close()

@@ -809,12 +809,29 @@ def _eval(args: argparse.Namespace) -> int:
     if hasattr(make_environment, "close"):
         make_environment.close()  # a habitat bridge's process ends here
     json_path, md_path = report.write(out)
+    if args.dataset != "r2r-ce":
+        _write_scenes(report, episodes, out)
     from .view import write_report_pages
 
     html_path = write_report_pages(report, out)
     print(report.markdown())
     print(f"Wrote {json_path}, {md_path}, {html_path} and {out / 'results.jsonl'}")
     return _eval_status(report)
+
+
+def _write_scenes(report: Any, episodes: Sequence[Any], out: Path) -> None:
+    """Beside each procedural episode's trace, its scene (``<trace stem>.scene.json``), for the
+    episode page's map."""
+    from .sim import generate_scene
+
+    by_id = {str(e.episode_id): e for e in episodes}
+    for row in report.rows:
+        episode = by_id.get(row.episode_id)
+        if row.trace and episode is not None and episode.scene_id.startswith("procedural/"):
+            seed = int(episode.scene_id.split("/", 1)[1])
+            target = (out / row.trace).with_suffix(".scene.json")
+            if target.parent.is_dir():
+                target.write_text(generate_scene(seed).to_json(), encoding="utf-8")
 
 
 def _eval_status(report: Any) -> int:

@@ -166,14 +166,16 @@ def _progress(records: list[StepRecord]) -> str:
     return f"<h2>Subgoals after each step</h2><table><tr><th>subgoal</th>{head}</tr>{''.join(rows)}</table>"
 
 
-def _map(trace: Trace, folder: Path) -> str:
-    """The top-down map with the robot's path (its reported poses) when the scene is known: a
-    ``scene.json`` beside the trace (the demo writes one); else a line saying why not."""
-    scene_file = folder / "scene.json"
+def _map(trace: Trace, folder: Path, scene_file: Path | None) -> str:
+    """The top-down map with the robot's path (its reported poses) when the scene is known:
+    ``<trace stem>.scene.json`` (eval writes one per procedural trace) or a ``scene.json`` in
+    the trace's folder (the demo's); else a line saying why not."""
+    if scene_file is None or not scene_file.is_file():
+        scene_file = folder / "scene.json"
     poses = [(r.pose.x, r.pose.y) for r in trace.records if r.pose is not None]
     if not scene_file.is_file() or len(poses) < 2:
-        return ('<p class="note">No top-down map: the trace\'s folder has no scene.json (the '
-                "demo's has), or the robot reported no poses.</p>")  # fmt: skip
+        return ('<p class="note">No top-down map: no scene beside the trace (procedural runs '
+                "write one; habitat's is not drawn), or the robot reported no poses.</p>")  # fmt: skip
     import tempfile
 
     from .sim import Scene
@@ -191,8 +193,9 @@ def _map(trace: Trace, folder: Path) -> str:
     return f'<h2>Map</h2><img class="map" src="{uri}" alt="top-down map with the path">'
 
 
-def episode_page(trace: Trace, folder: Path) -> str:
-    """The page of a trace read back; ``folder`` is the trace's (its images are relative)."""
+def episode_page(trace: Trace, folder: Path, scene_file: Path | None = None) -> str:
+    """The page of a trace read back; ``folder`` is the trace's (its images are relative);
+    ``scene_file`` the built-in simulator's scene, for the map."""
     header = trace.header
     result = trace.result
     outcome = "unfinished (the trace has no result line)"
@@ -218,7 +221,7 @@ tagger: {_e(header.get("tagger", "?"))}, motion profile: {_e(config.get("motion_
 <nav class="keys">Keys: &rarr; or j next step, &larr; or k previous step.</nav></header>
 <main>{banner}{_progress(trace.records)}
 {steps}
-{_map(trace, folder)}
+{_map(trace, folder, scene_file)}
 </main><script>{_SCRIPT}</script></body></html>
 """
 
@@ -231,7 +234,8 @@ def write_episode_page(trace_path: str | Path, out: str | Path | None = None) ->
     """
     path = Path(trace_path)
     page = Path(out) if out is not None else path.with_suffix(".html")
-    page.write_text(episode_page(read_trace(path), path.parent), encoding="utf-8")
+    scene = path.with_suffix(".scene.json")
+    page.write_text(episode_page(read_trace(path), path.parent, scene), encoding="utf-8")
     return page
 
 
