@@ -164,7 +164,7 @@ def test_describe_bag_on_the_command_line(tmp_path):
     from PIL import Image
 
     with Image.open(tmp_path / "plot.png") as image:
-        assert image.size == (720, 360)
+        assert image.size == (760, 380)
 
 
 DEPTH_TOPIC, INFO_TOPIC = "/camera/depth/image_rect_raw", "/camera/depth/camera_info"
