@@ -65,6 +65,7 @@ def test_the_episode_page_works_from_file_in_chromium(browser, demo, tmp_path):
     assert all(url.startswith(("file:", "data:")) for url in requests)  # nothing from the net
     assert page.locator("section.step").count() == steps
     assert page.locator("img.map").count() == 1  # the demo's scene.json: the top-down map
+    assert page.locator("section.step img.map-step").count() == steps  # the path so far, per step
     widths = page.eval_on_selector_all("img", "imgs => imgs.map(i => i.complete && i.naturalWidth)")
     assert widths
     assert all(w > 0 for w in widths)

@@ -27,7 +27,7 @@ section.step{background:#fff;border:1px solid #ddd;border-radius:6px;margin:14px
 section.step.current{border-color:#2a7ae2;box-shadow:0 0 0 2px #2a7ae233}
 section.step h2{font-size:15px;margin:0 0 8px}
 .views{display:flex;flex-wrap:wrap;gap:8px}
-img.map{max-width:100%;border:1px solid #ddd}
+img.map{max-width:100%;border:1px solid #ddd} img.map-step{width:260px;float:right;margin-left:8px}
 figure{margin:0;width:180px} figure img{width:180px;height:auto;display:block;border-radius:3px}
 figcaption{font-size:12px;color:#444} .tags{color:#666;font-size:12px}
 table{border-collapse:collapse;margin:6px 0} td,th{border:1px solid #ddd;padding:2px 6px;text-align:left;vertical-align:top}
@@ -102,11 +102,11 @@ def _decision(dumped: dict[str, Any]) -> str:
     return _rows([(k, decision[k]) for k in keys if k in decision])
 
 
-def _step(folder: Path, record: StepRecord) -> str:
+def _step(folder: Path, record: StepRecord, path_map: str = "") -> str:
     dumped = record.model_dump(mode="json")
     parts = [f'<section class="step" id="step-{record.index}">',
              f"<h2>Step {record.index} &middot; {_e(record.phase)}</h2>",
-             _views(folder, record)]  # fmt: skip
+             _views(folder, record), path_map]  # fmt: skip
     if record.sentences:
         items = "".join(f"<li>{_e(s)}</li>" for s in record.sentences)
         parts.append(f'<ul class="sentences">{items}</ul>')
@@ -166,31 +166,52 @@ def _progress(records: list[StepRecord]) -> str:
     return f"<h2>Subgoals after each step</h2><table><tr><th>subgoal</th>{head}</tr>{''.join(rows)}</table>"
 
 
-def _map(trace: Trace, folder: Path, scene_file: Path | None) -> str:
-    """The top-down map with the robot's path (its reported poses) when the scene is known:
+def _scene(folder: Path, scene_file: Path | None) -> tuple[Any, str]:
+    """The built-in simulator's scene of the trace, or None and why there is none:
     ``<trace stem>.scene.json`` (eval writes one per procedural trace) or a ``scene.json`` in
-    the trace's folder (the demo's); else a line saying why not."""
+    the trace's folder (the demo's)."""
     if scene_file is None or not scene_file.is_file():
         scene_file = folder / "scene.json"
-    poses = [(r.pose.x, r.pose.y) for r in trace.records if r.pose is not None]
-    if not scene_file.is_file() or len(poses) < 2:
-        return ('<p class="note">No top-down map: no scene beside the trace (procedural runs '
-                "write one; habitat's is not drawn), or the robot reported no poses.</p>")  # fmt: skip
-    import tempfile
-
+    if not scene_file.is_file():
+        return None, ('<p class="note">No top-down map: no scene beside the trace (procedural '
+                      "runs write one; habitat's is not drawn).</p>")  # fmt: skip
     from .sim import Scene
-    from .sim.maps import draw_map
 
     try:
-        scene = Scene.from_json(scene_file.read_text(encoding="utf-8"))
-        with tempfile.TemporaryDirectory() as tmp:
-            target = Path(tmp) / "map.png"
-            draw_map(scene, target, agent_path=poses, title="The path the robot reported")
-            data = target.read_bytes()
+        return Scene.from_json(scene_file.read_text(encoding="utf-8")), ""
     except Exception as err:  # a foreign or damaged scene file: the page says so
-        return f'<p class="warn">No top-down map: {_e(scene_file)}: {_e(err)}</p>'
-    uri = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
-    return f'<h2>Map</h2><img class="map" src="{uri}" alt="top-down map with the path">'
+        return None, f'<p class="warn">No top-down map: {_e(scene_file)}: {_e(err)}</p>'
+
+
+def _map_uri(scene: Any, poses: list[tuple[float, float]], title: str, pixels_per_m: int) -> str:
+    """A top-down map with ``poses`` as the path, as a PNG data URI (small ones without the
+    legend)."""
+    import tempfile
+
+    from .sim.maps import draw_map
+
+    with tempfile.TemporaryDirectory() as tmp:
+        target = Path(tmp) / "map.png"
+        draw_map(scene, target, agent_path=poses, title=title, pixels_per_m=pixels_per_m,
+                 legend=pixels_per_m >= 30)  # fmt: skip
+        return "data:image/png;base64," + base64.b64encode(target.read_bytes()).decode("ascii")
+
+
+def _maps(trace: Trace, scene: Any) -> tuple[str, dict[int, str]]:
+    """The whole path's map, and per step the map of the path so far (the robot's reported
+    poses up to that step)."""
+    poses: list[tuple[float, float]] = []
+    per_step: dict[int, str] = {}
+    for record in trace.records:
+        if record.pose is not None:
+            poses.append((record.pose.x, record.pose.y))
+        if poses:
+            uri = _map_uri(scene, list(poses), f"After step {record.index}", 16)
+            per_step[record.index] = f'<img class="map-step" src="{uri}" alt="the path so far">'
+    if len(poses) < 2:
+        return '<p class="note">No top-down map: the robot reported no poses.</p>', per_step
+    uri = _map_uri(scene, poses, "The path the robot reported", 40)
+    return f'<h2>Map</h2><img class="map" src="{uri}" alt="top-down map with the path">', per_step
 
 
 def episode_page(trace: Trace, folder: Path, scene_file: Path | None = None) -> str:
@@ -209,7 +230,9 @@ def episode_page(trace: Trace, folder: Path, scene_file: Path | None = None) -> 
     if trace.truncated:
         banner += '<p class="warn">The trace\'s last line was cut off; it is left out.</p>'
     config = header.get("config") or {}
-    steps = "\n".join(_step(folder, r) for r in trace.records)
+    scene, why = _scene(folder, scene_file)
+    whole, per_step = _maps(trace, scene) if scene is not None else (why, {})
+    steps = "\n".join(_step(folder, r, per_step.get(r.index, "")) for r in trace.records)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
@@ -221,7 +244,7 @@ tagger: {_e(header.get("tagger", "?"))}, motion profile: {_e(config.get("motion_
 <nav class="keys">Keys: &rarr; or j next step, &larr; or k previous step.</nav></header>
 <main>{banner}{_progress(trace.records)}
 {steps}
-{_map(trace, folder, scene_file)}
+{whole}
 </main><script>{_SCRIPT}</script></body></html>
 """
 

@@ -60,14 +60,16 @@ def draw_map(
     agent_path: Sequence[tuple[float, float]] = (),
     pixels_per_m: int = 40,
     title: str | None = None,
+    legend: bool = True,
 ) -> None:
     """Rooms (floor colours and names), walls, furniture, the reference path (green), the agent's
     path (blue), start (circle), goal (cross) with its success radius, and stop point (square);
-    a title band (``title``, e.g. the outcome), a legend and a scale bar; labels never clipped."""
+    a title band (``title``, e.g. the outcome), a legend (``legend``) and a scale bar; labels never
+    clipped."""
     from PIL import Image, ImageDraw
 
     x0, y0, x1, y1 = scene.bounds
-    margin, band, legend_h = 0.5, 28, 30
+    margin, band, legend_h = 0.5, 28, 30 if legend else 0
     width = int((x1 - x0 + 2 * margin) * pixels_per_m)
     height = int((y1 - y0 + 2 * margin) * pixels_per_m) + band + legend_h
 
@@ -94,15 +96,19 @@ def draw_map(
         _label(draw, px(*piece.centre), piece.label, size, font=small, fill=(0, 0, 0))
     if episode is not None:
         _draw_episode(draw, px, episode, pixels_per_m)
-    if len(agent_path) > 1:
+    if agent_path:
         points = [px(*p) for p in agent_path]
-        draw.line(points, fill=(30, 80, 220), width=3)
+        if len(points) > 1:
+            draw.line(points, fill=(30, 80, 220), width=3)
         ex, ey = points[-1]
         draw.rectangle([ex - 6, ey - 6, ex + 6, ey + 6], outline=(30, 80, 220), width=3)
     draw.rectangle([0, 0, width, band], fill=(32, 48, 60))
-    draw.text((8, 6), title or "fastsmartway map", font=big, fill=(255, 255, 255))
-    _scale_bar(draw, width, pixels_per_m, small)
-    _legend(draw, width, height - legend_h, pixels_per_m, small)
+    heading = title or "fastsmartway map"
+    draw.text((8, 6), heading, font=big, fill=(255, 255, 255))
+    if draw.textlength(heading, font=big) + 2.5 * pixels_per_m + 60 < width:  # room for it
+        _scale_bar(draw, width, pixels_per_m, small)
+    if legend:
+        _legend(draw, width, height - legend_h, pixels_per_m, small)
     image.save(os.fspath(path), format="PNG")
 
 
