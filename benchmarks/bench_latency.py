@@ -99,7 +99,23 @@ def _tokens(text: str) -> list[str]:
     return [encoding.decode([t]) for t in encoding.encode_ordinary(text)]
 
 
-class Server:
+class Loopback:
+    """A ThreadingHTTPServer on 127.0.0.1 (an ephemeral port) serving ``handler``."""
+
+    def _serve(self, handler: type[BaseHTTPRequestHandler]) -> None:
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+class Server(Loopback):
     """Streams each scripted reply as SSE, one token an event."""
 
     def __init__(self, replies: list[str], ttft_s: float, rate: float) -> None:
@@ -132,17 +148,7 @@ class Server:
                 self.wfile.write(f"data: {json.dumps(done)}\n\ndata: [DONE]\n\n".encode())
                 self.wfile.flush()
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
-        self.thread.start()
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def close(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        self._serve(Handler)
 
 
 class TimedRobot(RecordingRobot):

@@ -24,7 +24,7 @@ import math
 import sys
 import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 
 import fastsmartway as fsw
@@ -36,7 +36,7 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 import bench_latency as bl  # noqa: E402
 
 
-class DelayedServer:
+class DelayedServer(bl.Loopback):
     """Chat Completions on 127.0.0.1: a tagging request answered after ``tag_s``, a decision
     after ``decide_s``, from the scripted decisions in order."""
 
@@ -71,16 +71,7 @@ class DelayedServer:
                 self.end_headers()
                 self.wfile.write(payload.encode())
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def close(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        self._serve(Handler)
 
 
 class Views:
@@ -197,15 +188,10 @@ def stretch_capture() -> None:
 
 def estimate() -> None:
     from fastsmartway.eval.costs import PRICES
-    from fastsmartway.eval.estimate import estimate_run, table
+    from fastsmartway.eval.estimate import estimate_run, length_scale, table
     from fastsmartway.eval.r2r import load_r2r_ce
-    from fastsmartway.sim import procedural_episodes
 
-    data = HERE.parent / "tests" / "data"
-    episodes = load_r2r_ce(data / "r2r_ce_opennav100.json.gz")
-    planned = [e.geodesic_distance for e in episodes if e.geodesic_distance]
-    procedural = [e.geodesic_distance for e in procedural_episodes(20) if e.geodesic_distance]
-    scale = (sum(planned) / len(planned)) / (sum(procedural) / len(procedural))
+    scale = length_scale(load_r2r_ce(HERE.parent / "tests" / "data" / "r2r_ce_opennav100.json.gz"))
     config = fsw.AgentConfig(fpbr_prediction=False, motion_profile="paper")  # r2r-ce defaults
     print("4. What the paper's 100 episodes cost with GPT-4o (eval --estimate, r2r-ce defaults, "
           "the MLLM tagging):\n")  # fmt: skip

@@ -722,7 +722,7 @@ def _eval_offline(args: argparse.Namespace) -> int:
 def _eval_estimate(args: argparse.Namespace) -> int:
     """``eval --estimate``: the planned run's tokens and dollars, no model called."""
     from .eval.costs import price_for
-    from .eval.estimate import estimate_run, table
+    from .eval.estimate import estimate_run, length_scale, table
 
     model = args.model or os.environ.get("FASTSMARTWAY_MODEL") or "gpt-4o"
     price = price_for(model, _prices(args, model))
@@ -737,7 +737,7 @@ def _eval_estimate(args: argparse.Namespace) -> int:
 
         episodes = load_r2r_ce(args.episodes_file, args.gt_file, strict_gt=False)
         count = args.episodes or len(episodes)
-        scale = _r2r_length_scale(episodes[:count])
+        scale = length_scale(episodes[:count])
     tagger = args.tagger == "mllm" or (args.tagger == "auto" and args.dataset == "r2r-ce")
     try:
         estimates = estimate_run(price, episodes=count, runs=args.runs, order=args.order,
@@ -751,18 +751,6 @@ def _eval_estimate(args: argparse.Namespace) -> int:
               "start-goal geodesic against the procedural ones'.)")  # fmt: skip
     print(f"Tagger: {'the MLLM, one more call per step' if tagger else args.tagger}.")
     return 0
-
-
-def _r2r_length_scale(episodes: Sequence[Any]) -> float:
-    """The planned episodes' mean start-goal geodesic over the procedural ones' (the oracle's
-    decisions per episode grow with it)."""
-    from .sim import procedural_episodes
-
-    planned = [e.geodesic_distance for e in episodes if e.geodesic_distance]
-    procedural = [e.geodesic_distance for e in procedural_episodes(20) if e.geodesic_distance]
-    if not planned or not procedural:
-        return 1.0
-    return float((sum(planned) / len(planned)) / (sum(procedural) / len(procedural)))
 
 
 def _eval(args: argparse.Namespace) -> int:

@@ -126,6 +126,11 @@ def _check_injected(**parts: tuple[Any, str]) -> None:
             )
 
 
+def _one_thread(name: str) -> concurrent.futures.ThreadPoolExecutor:
+    """A single worker thread (the tagger's beside the decision, the perception's ahead)."""
+    return concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix=name)
+
+
 def _images_of(views: Sequence[View]) -> list[Any]:
     return [view.rgb for view in views]
 
@@ -424,10 +429,7 @@ class Navigator:
         except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
             ended_by = type(err).__name__
             self._end(notes, f"internal error: {error_text(err)}", stop=True)
-        if self._pending_tags is not None:  # the episode ended before its tags were collected
-            self._pending_tags.cancel()
-            self._pending_tags = None
-            notes.append("tagging abandoned: the episode ended before its tags were needed")
+        self._abandon_tags(notes)  # the episode ended before its tags were collected
         record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by)
         self._keep(record)
         if interrupt is not None:
@@ -493,18 +495,20 @@ class Navigator:
     def _look(self, yaws: Sequence[float], panorama: bool, notes: list[str]) -> _Seen:
         """This step's views: the perception started ahead (during the previous reply's
         stream) or now; with tags beside the decision, the tagger is started on them."""
-        beside = self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
         ahead = self._take_look_ahead(yaws, panorama)
         if ahead is not None:  # started while the previous reply was streaming
             seen = ahead.result()
             notes.append("perception started as the previous motion ended, during its stream")
         else:
-            seen = self._perceive(yaws, panorama, tag=not beside)
-        if beside:  # the tagger works while the model decides (docs/latency.md)
-            self._pending_tags = self._tagging_pool().submit(
-                self._run_tagger, _images_of(seen.views)
-            )
+            seen = self._perceive(yaws, panorama, tag=not self._tags_beside)
+        if self._tags_beside:  # the tagger works while the model decides (docs/latency.md)
+            self._tagging = self._tagging or _one_thread("fastsmartway-tagging")
+            self._pending_tags = self._tagging.submit(self._run_tagger, _images_of(seen.views))
         return seen
+
+    @property
+    def _tags_beside(self) -> bool:
+        return self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
 
     def _run_tagger(self, images: list[Any]) -> _Tagged:
         """The images' tags, with notes, the tagger's calls (0 for NoTagger), its usage (a
@@ -534,13 +538,10 @@ class Navigator:
         frontal step's perception now, when the next step is one (docs/latency.md)."""
         if not self.config.look_ahead or step.state.phase is not Phase.STEP:
             return
-        if self._looking is None:
-            self._looking = concurrent.futures.ThreadPoolExecutor(
-                1, thread_name_prefix="fastsmartway-perception"
-            )
+        self._looking = self._looking or _one_thread("fastsmartway-perception")
         yaws = tuple(float(y) for y in self.config.frontal_yaws_deg)
-        beside = self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
-        self._ahead = (yaws, self._looking.submit(self._perceive, yaws, False, tag=not beside))
+        look = self._looking.submit(self._perceive, yaws, False, tag=not self._tags_beside)
+        self._ahead = (yaws, look)
 
     def _take_look_ahead(
         self, yaws: Sequence[float], panorama: bool
@@ -559,29 +560,28 @@ class Navigator:
         if ahead is not None:
             ahead[1].cancel()
 
-    def _tagging_pool(self) -> concurrent.futures.ThreadPoolExecutor:
-        """The one thread that tags beside the decision (made on first use)."""
-        if self._tagging is None:
-            self._tagging = concurrent.futures.ThreadPoolExecutor(
-                1, thread_name_prefix="fastsmartway-tagging"
-            )
-        return self._tagging
-
     def _collect_tags(self, seen: _Seen, done: bool, notes: list[str]) -> _Seen:
         """The step's tags from the concurrent tagger, once the decision is in. At the
         episode's end they are not waited for (nothing would read them)."""
-        pending, self._pending_tags = self._pending_tags, None
+        pending = self._pending_tags
         assert pending is not None
         if done and not pending.done():
-            pending.cancel()
-            notes.append("tagging abandoned: the episode ended before its tags were needed")
+            self._abandon_tags(notes)
             return seen
+        self._pending_tags = None
         tagged = pending.result()
         notes.extend(tagged.notes)
         return dataclasses.replace(
             seen, tags=tagged.tags, tagging_calls=tagged.calls, tagging_usage=tagged.usage,
             seconds={**seen.seconds, "tagging": tagged.seconds},
         )  # fmt: skip
+
+    def _abandon_tags(self, notes: list[str]) -> None:
+        """A tagging beside the decision that nothing will read: not waited for, noted."""
+        pending, self._pending_tags = self._pending_tags, None
+        if pending is not None:
+            pending.cancel()
+            notes.append("tagging abandoned: the episode ended before its tags were needed")
 
     def _render(self, state: State, seen: _Seen) -> tuple[Prompt, float]:
         t = self.clock()
@@ -847,7 +847,7 @@ class Navigator:
             folder.mkdir(exist_ok=True)
             parts = [part for message in prompt for part in message.images]
             for k, part in enumerate(parts, start=1):
-                data = part.image if isinstance(part.image, bytes) else encode_jpeg(part.image)
+                data = encode_jpeg(part.image)  # JPEG bytes as given; an array at quality 85
                 name = f"step-{index:03d}-{k:02d}.jpg"
                 (folder / name).write_bytes(data)
                 digest = hashlib.sha256(data).hexdigest()

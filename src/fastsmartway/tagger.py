@@ -251,13 +251,13 @@ class RAMTagger:
         return cls(recognise, max_tags=max_tags, name=f"{variant}:{path.name}")
 
     def tag(self, images: Sequence[npt.NDArray[np.uint8] | bytes]) -> list[list[str]]:
+        import io
+
         from PIL import Image
 
         out = []
         for image in images:
             if isinstance(image, (bytes, bytearray)):
-                import io
-
                 picture: Any = Image.open(io.BytesIO(image))
             else:
                 picture = Image.fromarray(np.asarray(image, dtype=np.uint8))

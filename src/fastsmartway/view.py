@@ -186,15 +186,14 @@ def _scene(folder: Path, scene_file: Path | None) -> tuple[Any, str]:
 def _map_uri(scene: Any, poses: list[tuple[float, float]], title: str, pixels_per_m: int) -> str:
     """A top-down map with ``poses`` as the path, as a PNG data URI (small ones without the
     legend)."""
-    import tempfile
+    import io
 
     from .sim.maps import draw_map
 
-    with tempfile.TemporaryDirectory() as tmp:
-        target = Path(tmp) / "map.png"
-        draw_map(scene, target, agent_path=poses, title=title, pixels_per_m=pixels_per_m,
-                 legend=pixels_per_m >= 30)  # fmt: skip
-        return "data:image/png;base64," + base64.b64encode(target.read_bytes()).decode("ascii")
+    png = io.BytesIO()
+    draw_map(scene, png, agent_path=poses, title=title, pixels_per_m=pixels_per_m,
+             legend=pixels_per_m >= 30)  # fmt: skip
+    return "data:image/png;base64," + base64.b64encode(png.getvalue()).decode("ascii")
 
 
 def _maps(trace: Trace, scene: Any) -> tuple[str, dict[int, str]]:

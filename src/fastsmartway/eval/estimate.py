@@ -25,7 +25,7 @@ from ..phases import Phase
 from ..render import PromptLibrary, TaggingContext
 from .costs import Price
 
-__all__ = ["REPLY_TOKENS", "CostEstimate", "cacheable_tokens", "estimate_run"]
+__all__ = ["REPLY_TOKENS", "CostEstimate", "cacheable_tokens", "estimate_run", "length_scale"]
 
 REPLY_TOKENS = {"paper": 291, "lean": 137}
 """o200k tokens of a decision reply per reply profile: the example replies written to each
@@ -34,6 +34,20 @@ is counted as the paper's."""
 
 TAG_REPLY_TOKENS_PER_IMAGE = 14
 """An MLLM tagger's reply per image: about six short names as a JSON list."""
+
+
+def length_scale(planned: Sequence[Any], sample_episodes: int = 20) -> float:
+    """How much longer the planned episodes are than the procedural ones the estimate walks:
+    their mean start-goal geodesic over the first ``sample_episodes`` procedural episodes'
+    (the oracle's decisions per episode grow with it); 1.0 when either has none."""
+    from ..sim import procedural_episodes
+
+    ours = [e.geodesic_distance for e in planned if e.geodesic_distance]
+    theirs = [e.geodesic_distance for e in procedural_episodes(sample_episodes)
+              if e.geodesic_distance]  # fmt: skip
+    if not ours or not theirs:
+        return 1.0
+    return float((sum(ours) / len(ours)) / (sum(theirs) / len(theirs)))
 
 
 def cacheable_tokens(shared_prefix: int) -> int:

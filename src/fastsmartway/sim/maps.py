@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
-from typing import Any
+from typing import IO, Any
 
 from ..episode import Episode, habitat_to_world
 from .scene import LABELS, ROOM_TYPES, Scene
@@ -54,7 +54,7 @@ def _label(draw: Any, xy: tuple[float, float], text: str, size: tuple[int, int],
 
 def draw_map(
     scene: Scene,
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str] | IO[bytes],
     *,
     episode: Episode | None = None,
     agent_path: Sequence[tuple[float, float]] = (),
@@ -65,7 +65,7 @@ def draw_map(
     """Rooms (floor colours and names), walls, furniture, the reference path (green), the agent's
     path (blue), start (circle), goal (cross) with its success radius, and stop point (square);
     a title band (``title``, e.g. the outcome), a legend (``legend``) and a scale bar; labels never
-    clipped."""
+    clipped. ``path`` is a file name or a binary file the PNG is written to."""
     from PIL import Image, ImageDraw
 
     x0, y0, x1, y1 = scene.bounds
@@ -109,7 +109,7 @@ def draw_map(
         _scale_bar(draw, width, pixels_per_m, small)
     if legend:
         _legend(draw, width, height - legend_h, pixels_per_m, small)
-    image.save(os.fspath(path), format="PNG")
+    image.save(path if hasattr(path, "write") else os.fspath(path), format="PNG")
 
 
 def _draw_episode(draw: Any, px: Any, episode: Episode, pixels_per_m: int) -> None:
