@@ -120,6 +120,7 @@ def test_tags_beside_the_decision_overlap_it_and_feed_the_next_step():
         start = time.perf_counter()
         nav.step()
         walls.append(time.perf_counter() - start)
+    _assert_no_workers()  # the episode ended with the stop, not yet closed: its worker ended
     nav.close()
     prompts = ["".join(m.text for m in p) for p in mllm.prompts]
     # step 1 (the first frontal step) sees the panorama's tags as observed objects, not its own
@@ -278,6 +279,21 @@ def test_perception_starts_when_the_early_motion_ends_not_when_the_stream_does()
     # ... and the decisions are the same either way
     assert [r.command for r in ahead.records] == [r.command for r in plain.records]
     assert ahead_s < plain_s - 0.3  # three captures of 0.2 s hidden behind the streams
+    _assert_no_workers()
+
+
+def _assert_no_workers():
+    """No tagging or perception worker outlives the episode (they end once idle)."""
+    import threading
+    import time
+
+    for _ in range(50):
+        alive = [t.name for t in threading.enumerate()
+                 if t.name.startswith(("fastsmartway-tagging", "fastsmartway-perception"))]  # fmt: skip
+        if not alive:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"worker threads outlived the episode: {alive}")
 
 
 def test_a_camera_fault_during_the_look_ahead_ends_the_episode_with_the_robot_stopped():
@@ -290,6 +306,7 @@ def test_a_camera_fault_during_the_look_ahead_ends_the_episode_with_the_robot_st
     assert last.error_type == "RuntimeError"
     assert isinstance(robot.commands[-1], Stop)
     assert not result.stop_called
+    _assert_no_workers()
 
 
 def test_a_motion_fault_of_the_early_action_starts_no_look_ahead():

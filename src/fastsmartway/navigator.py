@@ -338,8 +338,13 @@ class Navigator:
 
     def close(self) -> None:
         """Close the current trace file, if any (an unfinished episode's trace stays readable),
-        and end the concurrent tagger's thread (an unfinished tagging is not waited for)."""
+        and end the worker threads (an unfinished tagging is not waited for)."""
         self._close_trace()
+        self._end_threads()
+
+    def _end_threads(self) -> None:
+        """No worker outlives the episode: what is queued is cancelled, a running call (a
+        tagger's request) finishes on its own and its thread then ends; none is waited for."""
         self._drop_look_ahead()
         for pool in (self._tagging, self._looking):
             if pool is not None:
@@ -431,6 +436,8 @@ class Navigator:
             self._end(notes, f"internal error: {error_text(err)}", stop=True)
         self._abandon_tags(notes)  # the episode ended before its tags were collected
         record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by)
+        if self._state.done:
+            self._end_threads()
         self._keep(record)
         if interrupt is not None:
             raise interrupt
