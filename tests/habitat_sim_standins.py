@@ -7,7 +7,7 @@ only (``TypeError``), and a scene the simulator cannot load raises a bare ``Runt
 
 Only what ``bridge_server.HabitatSimBackend`` calls is modelled: configuration, agent state,
 sensor observations (sized from the specs; the depth says the field of view it was rendered
-at), ``pathfinder.try_step`` and ``find_path``.
+at), ``pathfinder.try_step``, ``find_path``, ``get_topdown_view`` and ``get_bounds``.
 """
 
 from __future__ import annotations
@@ -111,10 +111,45 @@ class ShortestPath:
 
 
 class _PathFinder:
-    """An open floor: try_step goes where asked, geodesics are straight lines."""
+    """An open floor: try_step goes where asked, geodesics are straight lines; the navmesh is
+    the box ``BOUNDS`` at height 0, navigable where ``x + 2 z < 3`` (so a slice is not symmetric
+    and a transposed or flipped grid shows).
 
-    def __init__(self):
+    ``get_topdown_view`` is ``PathFinder::getTopDownView``: ``int(span / meters_per_pixel)``
+    rows (along z) and columns (along x), samples from the bounds' lower corner by repeated
+    float32 addition, navigable within 0.5 m of the height. As the bindings: 0.1.7 takes only
+    ``(meters_per_pixel, height)`` (an ``eps`` is a TypeError) and, as 0.2.5, returns the
+    Eigen matrix's column-major (Fortran-ordered) bool array; the bounds are float32 arrays.
+    """
+
+    BOUNDS = ((-2.0, -0.1, -1.0), (4.0, 0.1, 2.5))
+
+    def __init__(self, version="0.2.5"):
         self.is_loaded = False
+        self.version = version
+
+    def get_bounds(self):
+        lower, upper = self.BOUNDS
+        return np.asarray(lower, np.float32), np.asarray(upper, np.float32)
+
+    def get_topdown_view(self, meters_per_pixel, height, *more, **named):
+        if self.version == "0.1.7" and (more or named):
+            raise TypeError("get_topdown_view(): incompatible function arguments. The following "
+                            "argument types are supported: (self, meters_per_pixel: float, "
+                            "height: float)")  # fmt: skip
+        eps = float((more or (named.get("eps", 0.5),))[0])
+        lower, upper = self.get_bounds()
+        step = np.float32(meters_per_pixel)
+        x_res, z_res = int((upper[0] - lower[0]) / step), int((upper[2] - lower[2]) / step)
+        grid = np.zeros((z_res, x_res), dtype=bool, order="F")
+        z = lower[2]
+        for h in range(z_res):
+            x = lower[0]
+            for w in range(x_res):
+                grid[h, w] = abs(float(height)) <= eps and float(x) + 2.0 * float(z) < 3.0
+                x = np.float32(x + step)
+            z = np.float32(z + step)
+        return grid
 
     def load_nav_mesh(self, path):
         if not os.path.isfile(path):
@@ -142,7 +177,7 @@ def _simulator_class(version):
                 # what habitat-sim raises from C++ (the message is its own)
                 raise RuntimeError(f"ESP_CHECK failed: Cannot load {scene}")
             self.config = config
-            self.pathfinder = _PathFinder()
+            self.pathfinder = _PathFinder(version)
             self._agent = _Agent()
 
         def get_agent(self, index):

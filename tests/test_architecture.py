@@ -40,6 +40,7 @@ RANKS: dict[str, int] = {
     "replay": 16,
     "testing": 16,
     "tokens": 16,
+    "topdown": 16,
     "eval": 17,
     "sim": 17,
     "habitat": 17,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import gzip
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -174,8 +175,89 @@ def test_the_bridge_gives_the_same_results_as_in_process(scenes):
         assert local.geodesic_distance(
             episode.start_position, episode.goal_position
         ) == pytest.approx(remote.geodesic_distance(episode.start_position, episode.goal_position))
+        a_view, b_view = local.top_down_view(), remote.top_down_view()
+        np.testing.assert_array_equal(a_view.navigable, b_view.navigable)
+        assert (a_view.lower_x, a_view.lower_z) == (b_view.lower_x, b_view.lower_z)
     finally:
         bridge.close()
+
+
+class _CountingTopDown(SimulatorBackend):
+    calls = 0
+
+    def topdown_view(self, meters_per_pixel, height):
+        type(self).calls += 1
+        return super().topdown_view(meters_per_pixel, height)
+
+
+def test_the_top_down_view_shows_the_scene_where_it_is(scenes):
+    """Free floor where the episode starts, none inside a wall, one view per scene and floor
+    (asked again on the same scene, habitat is not asked again)."""
+    from fastsmartway.episode import habitat_to_world
+
+    episode = r2r_episodes((5,))[0]
+    env = HabitatEnvironment(_CountingTopDown(), scenes)
+    env.reset(episode)
+    view = env.top_down_view()
+    env.reset(episode)
+    assert env.top_down_view() is view
+    assert _CountingTopDown.calls == 1
+    image, (x0, _, _, y1) = view.world_image()
+
+    def navigable(wx, wy):
+        row = math.floor((y1 - wy) / view.meters_per_pixel)
+        col = math.floor((wx - x0) / view.meters_per_pixel)
+        inside = 0 <= row < image.shape[0] and 0 <= col < image.shape[1]
+        return inside and bool(image[row, col])
+
+    sx, sy, _ = habitat_to_world(episode.start_position)
+    assert navigable(sx, sy)
+    scene = sim.generate_scene(5)
+    bx0, by0, bx1, by1 = scene.bounds
+    inner = [w for w in scene.walls if bx0 + 0.5 < w.x0 and w.x1 < bx1 - 0.5
+             and by0 + 0.5 < w.y0 and w.y1 < by1 - 0.5]  # fmt: skip
+    assert inner
+    for wall in inner:  # a wall inside the scene: no floor in its middle
+        assert not navigable((wall.x0 + wall.x1) / 2, (wall.y0 + wall.y1) / 2)
+    free = sim.OccupancyGrid.from_scene(scene).free
+    assert 0.8 < image.mean() / free.mean() * (image.size / free.size) < 1.25  # as much floor
+
+
+class _NoTopDown:
+    """A user's backend written before topdown_view: everything but it."""
+
+    def __init__(self):
+        self._inner = SimulatorBackend()
+
+    def __getattr__(self, name):
+        if name == "topdown_view":
+            raise AttributeError(name)
+        return getattr(self._inner, name)
+
+
+def test_a_backend_without_a_top_down_view_gets_a_map_that_says_so(scenes, tmp_path):
+    """Episodes run as before; each map file holds the episode and the path, and why it has
+    no navigable area."""
+    from fastsmartway.topdown import read_episode_map
+
+    episode = r2r_episodes((5,))[0]
+    env = HabitatEnvironment(_NoTopDown(), scenes)
+    env.reset(episode)
+    with pytest.raises(SimulatorError, match="has no topdown_view"):
+        env.top_down_view()
+    from fastsmartway import AgentConfig
+    from fastsmartway.cli import NavigatorFactory
+
+    report = evaluate([episode], lambda: HabitatEnvironment(_NoTopDown(), scenes),
+                      NavigatorFactory("random", AgentConfig(), {}), workers=1, progress=False,
+                      trace_dir=tmp_path / "traces")  # fmt: skip
+    assert report.errors == 0
+    row = report.rows[0]
+    episode_map = read_episode_map((tmp_path / row.trace).with_suffix(".map.npz"))
+    assert episode_map.view is None
+    assert "has no topdown_view" in episode_map.why_no_view
+    assert len(episode_map.path) == len(row.positions)
+    assert episode_map.goal_position == pytest.approx(episode.goal_position)
 
 
 def test_bridge_failures_are_simulator_errors():

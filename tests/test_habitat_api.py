@@ -89,3 +89,30 @@ def test_sliding_along_a_wall_is_a_collision(scenes):  # noqa: F811
         result = env.execute(Move(turn_deg=turn, forward_m=20.0))
         assert result.collided is True  # no room of a procedural scene is 20 m across
         assert result.moved_m < 20.0
+
+
+def test_the_top_down_view_on_either_api(habitat_sim, tmp_path):
+    """get_topdown_view is called as both releases bind it (0.1.7 takes no eps), and its
+    column-major grid and float32 bounds come back as a C-ordered grid and lists; the world
+    image puts each sample where habitat's frame says it is."""
+    from fastsmartway.episode import habitat_to_world
+    from fastsmartway.topdown import TopDownView
+
+    scene, navmesh = tmp_path / "a.glb", tmp_path / "a.navmesh"
+    scene.write_bytes(b"glTF")
+    navmesh.write_bytes(b"mesh")
+    backend = in_process_backend()
+    backend.load_scene(str(scene), str(navmesh))
+    grid, bounds = backend.topdown_view(0.1, 0.0)
+    assert grid.dtype == np.bool_
+    assert grid.flags.c_contiguous
+    assert grid.shape == (int(3.5 / np.float32(0.1)), int(6.0 / np.float32(0.1)))  # (z, x)
+    assert bounds == [pytest.approx([-2.0, -0.1, -1.0]), pytest.approx([4.0, 0.1, 2.5])]
+    view = TopDownView.from_habitat(grid, bounds, 0.1, 0.0)
+    image, (x0, _, _, y1) = view.world_image()
+    for hx, hz in ((-1.5, -0.5), (3.5, 2.0), (1.0, 1.5), (2.0, 0.4), (3.0, -0.5), (0.4, 2.0)):
+        wx, wy, _ = habitat_to_world((hx, 0.0, hz))
+        row, col = int((y1 - wy) / 0.1), int((wx - x0) / 0.1)
+        assert bool(image[row, col]) == (hx + 2 * hz < 3.0), (hx, hz)
+    empty, _ = backend.topdown_view(0.1, 1.5)  # another floor's height: nothing navigable
+    assert not empty.any()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fastsmartway import cli
@@ -161,3 +162,126 @@ def test_the_evaluation_report_page_links_every_episode_and_sorts(browser, tmp_p
         assert all(w > 0 for w in widths)
         episode.close()
     page.close()
+
+
+def _watched(browser):
+    """A new page and the list its console errors and uncaught exceptions go to."""
+    page, errors = browser.new_page(), []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    return page, errors
+
+
+def test_a_habitat_evaluation_has_top_down_maps_in_chromium(browser, tmp_path):
+    """eval --dataset r2r-ce (the stand-in habitat behind the bridge): each traced episode's map
+    file holds habitat's top-down view, and its page shows it, whole and per step."""
+    import sys
+
+    from fastsmartway.records import read_trace
+    from fastsmartway.topdown import read_episode_map
+    from test_habitat import STANDIN, r2r_episodes, write_r2r
+
+    for seed in (5, 6):
+        folder = tmp_path / "scene_datasets" / "mp3d" / f"proc-{seed}"
+        folder.mkdir(parents=True)
+        (folder / f"proc-{seed}.glb").write_bytes(b"glTF")
+        (folder / f"proc-{seed}.navmesh").write_bytes(b"navmesh")
+    episodes_file, gt_file = write_r2r(tmp_path, r2r_episodes((5, 6)))
+    out = tmp_path / "out"
+    assert cli.main(["eval", "--dataset", "r2r-ce", "--episodes-file", str(episodes_file),
+                     "--gt-file", str(gt_file), "--mllm", "random", "--no-progress",
+                     "--scenes", str(tmp_path / "scene_datasets"), "--habitat-python",
+                     sys.executable, "--habitat-backend", STANDIN, "--out", str(out)]) == 0  # fmt: skip
+    pages = sorted((out / "traces").glob("*.html"))
+    assert len(pages) == 2
+    for page_path in pages:
+        episode_map = read_episode_map(page_path.with_suffix(".map.npz"))
+        assert episode_map.view is not None
+        assert episode_map.view.navigable.mean() > 0.2
+        steps = len(read_trace(page_path.with_suffix(".jsonl")).records)
+        page, errors = _watched(browser)
+        page.goto(page_path.as_uri())
+        assert errors == []
+        assert page.locator("img.map").count() == 1
+        assert page.locator("section.step img.map-step").count() == steps
+        widths = page.eval_on_selector_all(
+            "img", "imgs => imgs.map(i => i.complete && i.naturalWidth)"
+        )
+        assert all(w > 0 for w in widths)
+        assert "No top-down map" not in page.content()
+        page.screenshot(path=str(tmp_path / f"{page_path.stem}.png"), full_page=True)
+        page.close()
+
+
+def test_the_habitat_map_shows_the_navigable_area_under_the_paths(tmp_path):
+    """Around the episode: the navmesh's floor (light) and the rest (grey), the paths over it,
+    the legend wrapped inside the picture's width."""
+    from PIL import Image
+
+    from fastsmartway.episode import world_to_habitat
+    from fastsmartway.sim import maps
+    from fastsmartway.topdown import EpisodeMap, TopDownView
+
+    # a 4 m x 4 m room of floor, habitat x, z in [0, 4): samples every 0.1 m
+    grid = np.zeros((40, 40), dtype=bool)
+    grid[5:35, 5:35] = True
+    view = TopDownView(grid, 0.0, 0.0, 0.1, 0.0)
+    start, goal = world_to_habitat((-1.0, -1.0, 0.0)), world_to_habitat((-3.0, -3.0, 0.0))
+    episode_map = EpisodeMap("1", "mp3d/a/a.glb", start, goal, 0.5, (start, goal),
+                             (start, world_to_habitat((-2.0, -1.0, 0.0))), view)  # fmt: skip
+    maps.draw_episode_map(episode_map, tmp_path / "map.png", title="Episode 1", margin_m=1.0)
+    with Image.open(tmp_path / "map.png") as image:
+        rgb = image.convert("RGB")
+        scale = 40  # px per metre
+
+        def at(wx, wy):  # world X from -4.5, Y up to 0, 1 m beyond the goal's circle; 0.5 m margin
+            return rgb.getpixel((int((wx + 4.5 + 0.5) * scale), int(28 + (0.0 + 0.5 - wy) * scale)))
+
+        assert at(-1.5, -3.0) == maps.NAVIGABLE  # inside the room, away from the paths
+        assert at(-0.2, -0.2) == maps.OUTSIDE  # habitat x, z < 0.5: outside it
+        assert at(-4.2, -1.0) == maps.OUTSIDE  # habitat z > 3.5
+        assert rgb.getpixel((2, rgb.height - 2)) == (245, 245, 245)  # the legend band
+    narrow = maps._legend_layout(maps.LEGEND, 160, maps.font(11))
+    assert max(row for _, row, _ in narrow) >= 2  # wrapped onto several rows
+    assert all(x + 22 + maps.font(11).getlength(item[2]) <= 160 for x, _, item in narrow)
+
+
+def test_a_map_file_reads_back_and_a_foreign_one_is_refused(tmp_path):
+    from fastsmartway import TraceError
+    from fastsmartway.topdown import EpisodeMap, TopDownView, read_episode_map, write_episode_map
+
+    grid = np.random.default_rng(0).random((7, 9)) > 0.5
+    original = EpisodeMap("42", "mp3d/s/s.glb", (1.0, 0.0, 2.0), (3.0, 0.0, -1.0), 3.0,
+                          ((1.0, 0.0, 2.0), (3.0, 0.0, -1.0)), ((1.0, 0.0, 2.0), (1.2, 0.0, 2.1)),
+                          TopDownView(grid, -1.5, 2.5, 0.05, 0.12))  # fmt: skip
+    write_episode_map(tmp_path / "a.map.npz", original)
+    back = read_episode_map(tmp_path / "a.map.npz")
+    np.testing.assert_array_equal(back.view.navigable, grid)
+    assert (back.view.lower_x, back.view.lower_z, back.view.meters_per_pixel, back.view.height) == (
+        -1.5, 2.5, 0.05, 0.12)  # fmt: skip
+    assert (back.episode_id, back.scene_id, back.goal_radius) == ("42", "mp3d/s/s.glb", 3.0)
+    assert back.path == original.path
+    assert back.reference_path == original.reference_path
+    np.savez(tmp_path / "other.npz", meta=np.asarray('{"format": "something/9"}'))
+    with pytest.raises(TraceError, match=r"not a fastsmartway-map/1 map file.*something/9"):
+        read_episode_map(tmp_path / "other.npz")
+    (tmp_path / "junk.map.npz").write_bytes(b"not a zip")
+    with pytest.raises(TraceError, match=r"junk\.map\.npz"):
+        read_episode_map(tmp_path / "junk.map.npz")
+
+
+def test_a_trace_that_cannot_be_drawn_is_listed_on_the_report_page(tmp_path):
+    """Its row has no link, and the page says which trace got no page and why."""
+    from fastsmartway import AgentConfig, evaluate, sim
+    from fastsmartway.cli import NavigatorFactory
+    from fastsmartway.view import write_report_pages
+
+    report = evaluate(sim.procedural_episodes(2, 4), sim.ProceduralEnvironment,
+                      NavigatorFactory("oracle", AgentConfig(), {}), workers=1, progress=False,
+                      trace_dir=tmp_path / "traces")  # fmt: skip
+    broken = report.rows[1].trace
+    (tmp_path / broken).write_text('{"type": "step"}\n')  # no header: not a trace
+    text = write_report_pages(report, tmp_path).read_text()
+    assert "No page for these traces" in text
+    assert f"<li>{broken}: TraceError" in text
+    assert text.count('<a href="traces/') == 1

@@ -567,11 +567,10 @@ def _print_step(record: Any) -> None:
 
 def _demo(args: argparse.Namespace) -> int:
     from ._warmup import warmup
-    from .episode import habitat_to_world
     from .eval.runner import score_episode
     from .eval.scoring import Scoring
     from .navigator import Navigator
-    from .sim import ProceduralEnvironment, draw_map, generate_episode, generate_scene
+    from .sim import ProceduralEnvironment, generate_episode, generate_scene
 
     config = _config(args)  # bad settings fail before anything is printed or written
     out = _out_folder(args.out)
@@ -609,13 +608,7 @@ def _demo(args: argparse.Namespace) -> int:
         f"SPL {m['spl']:.2f}, nDTW {m['ndtw']:.2f}, TL {m['path_length']:.2f} m, "
         f"OSR {m['oracle_success']:.0f}"
     )
-    agent = [habitat_to_world(p)[:2] for p in positions]
-    outcome = "success" if m["success"] else "failure"
-    title = (f"Episode {episode.episode_id}: {outcome} ({result.done_reason}); NE "
-             f"{m['navigation_error']:.2f} m, {len(result.records)} steps")  # fmt: skip
-    draw_map(scene, out / "map.png", episode=episode, agent_path=agent, title=title)
-    (out / "scene.json").write_text(scene.to_json())
-    print(f"Wrote {out / 'trace.jsonl'}, {out / 'map.png'} and {out / 'scene.json'}")
+    _demo_pictures(out, scene, episode, positions, m, result)
     if "AuthenticationError" in (result.done_reason or ""):
         raise CommandError("the episode ended on an authentication error: check the API key")
     return 0
@@ -625,6 +618,27 @@ EXIT_SOME_ERRORS = 1
 """``eval``'s exit status when some episode runs ended on an infrastructure error."""
 EXIT_ALL_ERRORS = 3
 """``eval``'s exit status when every episode run did (2 is a usage or configuration error)."""
+
+
+def _demo_pictures(
+    out: Path, scene: Any, episode: Any, positions: Any, m: Any, result: Any
+) -> None:
+    """The demo's map.png (titled with the outcome), its scene.json and the episode's map file
+    (the episode page's maps: the floor plan from scene.json, the paths from the map file)."""
+    from .episode import habitat_to_world
+    from .sim import draw_map
+    from .topdown import EpisodeMap, write_episode_map
+
+    agent = [habitat_to_world(p)[:2] for p in positions]
+    outcome = "success" if m["success"] else "failure"
+    title = (f"Episode {episode.episode_id}: {outcome} ({result.done_reason}); NE "
+             f"{m['navigation_error']:.2f} m, {len(result.records)} steps")  # fmt: skip
+    draw_map(scene, out / "map.png", episode=episode, agent_path=agent, title=title)
+    (out / "scene.json").write_text(scene.to_json())
+    why = "the built-in simulator's scene is drawn from scene.json"
+    write_episode_map(out / "trace.map.npz", EpisodeMap.of(episode, positions, None, why))
+    print(f"Wrote {out / 'trace.jsonl'}, {out / 'map.png'}, {out / 'scene.json'} and "
+          f"{out / 'trace.map.npz'}")  # fmt: skip
 
 
 def _prices(args: argparse.Namespace, model: str | None) -> Any:

@@ -166,56 +166,93 @@ def _progress(records: list[StepRecord]) -> str:
     return f"<h2>Subgoals after each step</h2><table><tr><th>subgoal</th>{head}</tr>{''.join(rows)}</table>"
 
 
-def _scene(folder: Path, scene_file: Path | None) -> tuple[Any, str]:
-    """The built-in simulator's scene of the trace, or None and why there is none:
-    ``<trace stem>.scene.json`` (eval writes one per procedural trace) or a ``scene.json`` in
-    the trace's folder (the demo's)."""
-    if scene_file is None or not scene_file.is_file():
-        scene_file = folder / "scene.json"
-    if not scene_file.is_file():
-        return None, ('<p class="note">No top-down map: no scene beside the trace (procedural '
-                      "runs write one; habitat's is not drawn).</p>")  # fmt: skip
-    from .sim import Scene
+class _MapSource:
+    """What the trace's maps are drawn from: the built-in simulator's scene (``<trace
+    stem>.scene.json``, which eval writes per procedural trace, or the folder's ``scene.json``,
+    the demo's) and the episode's map file (``<trace stem>.map.npz``: the episode, the dense
+    path and, from habitat, the navigable area); and what the page says about them."""
 
-    try:
-        return Scene.from_json(scene_file.read_text(encoding="utf-8")), ""
-    except Exception as err:  # a foreign or damaged scene file: the page says so
-        return None, f'<p class="warn">No top-down map: {_e(scene_file)}: {_e(err)}</p>'
+    def __init__(self, trace_path: Path, scene_file: Path | None = None) -> None:
+        from .sim import Scene
+        from .topdown import read_episode_map
+
+        self.scene: Any = None
+        self.episode_map: Any = None
+        self.notes: list[str] = []
+        folder = trace_path.parent
+        if scene_file is None or not scene_file.is_file():
+            scene_file = folder / "scene.json"
+        if scene_file.is_file():
+            try:
+                self.scene = Scene.from_json(scene_file.read_text(encoding="utf-8"))
+            except Exception as err:  # a foreign or damaged scene file: the page says so
+                self.notes.append(f'<p class="warn">The scene {_e(scene_file)}: {_e(err)}</p>')
+        map_file = trace_path.with_suffix(".map.npz")
+        if map_file.is_file():
+            try:
+                self.episode_map = read_episode_map(map_file)
+            except Exception as err:  # TraceError, or numpy's own on a damaged archive
+                self.notes.append(f'<p class="warn">The map file: {_e(err)}</p>')
+        if self.scene is None and self.episode_map is not None and self.episode_map.view is None:
+            self.notes.append(f'<p class="note">The map shows the paths on no floor plan: '
+                              f"{_e(self.episode_map.why_no_view)}.</p>")  # fmt: skip
+        if self.scene is None and self.episode_map is None:
+            self.notes.append('<p class="note">No top-down map: neither a map file (<code>'
+                              f"{_e(map_file.name)}</code>, eval writes one per traced episode) "
+                              "nor a scene beside the trace.</p>")  # fmt: skip
+
+    @property
+    def drawable(self) -> bool:
+        return self.scene is not None or self.episode_map is not None
+
+    def uri(self, poses: list[tuple[float, float]] | None, title: str, pixels_per_m: int) -> str:
+        """A map with ``poses`` (world ``(X, Y)``; None: the map file's dense path) as the
+        agent's path, as a PNG data URI (small ones without the legend)."""
+        import io
+
+        from .episode import habitat_to_world
+        from .sim.maps import draw_episode_map, draw_map
+
+        png = io.BytesIO()
+        legend = pixels_per_m >= 30
+        if self.scene is not None:
+            if poses is None:
+                poses = [habitat_to_world(p)[:2] for p in self.episode_map.path]
+            draw_map(self.scene, png, episode=self.episode_map, agent_path=poses, title=title,
+                     pixels_per_m=pixels_per_m, legend=legend)  # fmt: skip
+        else:
+            draw_episode_map(self.episode_map, png, agent_path=poses, title=title,
+                             pixels_per_m=pixels_per_m, legend=legend)  # fmt: skip
+        return "data:image/png;base64," + base64.b64encode(png.getvalue()).decode("ascii")
 
 
-def _map_uri(scene: Any, poses: list[tuple[float, float]], title: str, pixels_per_m: int) -> str:
-    """A top-down map with ``poses`` as the path, as a PNG data URI (small ones without the
-    legend)."""
-    import io
-
-    from .sim.maps import draw_map
-
-    png = io.BytesIO()
-    draw_map(scene, png, agent_path=poses, title=title, pixels_per_m=pixels_per_m,
-             legend=pixels_per_m >= 30)  # fmt: skip
-    return "data:image/png;base64," + base64.b64encode(png.getvalue()).decode("ascii")
-
-
-def _maps(trace: Trace, scene: Any) -> tuple[str, dict[int, str]]:
+def _maps(trace: Trace, source: _MapSource) -> tuple[str, dict[int, str]]:
     """The whole path's map, and per step the map of the path so far (the robot's reported
     poses up to that step)."""
+    notes = "".join(source.notes)
+    if not source.drawable:
+        return notes, {}
     poses: list[tuple[float, float]] = []
     per_step: dict[int, str] = {}
     for record in trace.records:
         if record.pose is not None:
             poses.append((record.pose.x, record.pose.y))
         if poses:
-            uri = _map_uri(scene, list(poses), f"After step {record.index}", 16)
+            uri = source.uri(list(poses), f"After step {record.index}", 16)
             per_step[record.index] = f'<img class="map-step" src="{uri}" alt="the path so far">'
-    if len(poses) < 2:
-        return '<p class="note">No top-down map: the robot reported no poses.</p>', per_step
-    uri = _map_uri(scene, poses, "The path the robot reported", 40)
-    return f'<h2>Map</h2><img class="map" src="{uri}" alt="top-down map with the path">', per_step
+    dense = source.episode_map is not None and len(source.episode_map.path) > 1
+    if len(poses) < 2 and not dense:
+        return notes + '<p class="note">No top-down map: the robot reported no poses.</p>', per_step
+    title = "The path taken (every position recorded)" if dense else "The path the robot reported"
+    uri = source.uri(None if dense else poses, title, 40)
+    whole = f'<h2>Map</h2>{notes}<img class="map" src="{uri}" alt="top-down map with the path">'
+    return whole, per_step
 
 
-def episode_page(trace: Trace, folder: Path, scene_file: Path | None = None) -> str:
-    """The page of a trace read back; ``folder`` is the trace's (its images are relative);
-    ``scene_file`` the built-in simulator's scene, for the map."""
+def episode_page(trace: Trace, trace_path: Path, scene_file: Path | None = None) -> str:
+    """The page of a trace read back from ``trace_path`` (its images, scene and map file are
+    found beside it); ``scene_file`` the built-in simulator's scene, for the map."""
+    folder = trace_path.parent
     header = trace.header
     result = trace.result
     outcome = "unfinished (the trace has no result line)"
@@ -229,8 +266,7 @@ def episode_page(trace: Trace, folder: Path, scene_file: Path | None = None) -> 
     if trace.truncated:
         banner += '<p class="warn">The trace\'s last line was cut off; it is left out.</p>'
     config = header.get("config") or {}
-    scene, why = _scene(folder, scene_file)
-    whole, per_step = _maps(trace, scene) if scene is not None else (why, {})
+    whole, per_step = _maps(trace, _MapSource(trace_path, scene_file))
     steps = "\n".join(_step(folder, r, per_step.get(r.index, "")) for r in trace.records)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
@@ -257,7 +293,7 @@ def write_episode_page(trace_path: str | Path, out: str | Path | None = None) ->
     path = Path(trace_path)
     page = Path(out) if out is not None else path.with_suffix(".html")
     scene = path.with_suffix(".scene.json")
-    page.write_text(episode_page(read_trace(path), path.parent, scene), encoding="utf-8")
+    page.write_text(episode_page(read_trace(path), path, scene), encoding="utf-8")
     return page
 
 
@@ -334,10 +370,15 @@ def _figures(rows: list[Any]) -> str:
     return f'<div class="views">{"".join(figures)}</div>'
 
 
-def report_page(report: Any, pages: dict[str, str]) -> str:
+def report_page(report: Any, pages: dict[str, str], failed: dict[str, str] | None = None) -> str:
     """The evaluation report as a self-contained page: the metrics under both success rules,
     a sortable per-episode table (errors filterable) whose rows link to the episode pages
-    (``pages``: a row's trace -> the page's path relative to the report), and figures."""
+    (``pages``: a row's trace -> the page's path relative to the report), and figures;
+    ``failed``: the traces whose page could not be made, and why."""
+    unmade = "".join(f"<li>{_e(trace)}: {_e(why)}</li>" for trace, why in (failed or {}).items())
+    if unmade:
+        unmade = f'<div class="warn">No page for these traces:<ul>{unmade}</ul></div>'
+
     metrics = ("success", "spl", "ndtw", "sdtw", "oracle_success", "navigation_error",
                "path_length")  # fmt: skip
     head = "".join(f"<th>{_e(m)}</th>" for m in metrics)
@@ -374,7 +415,7 @@ scored); headline rule: {_e(report.protocol or "custom")}; DTW {_e(report.dtw)}.
 <h2>Under both success rules, from the same rows</h2>
 <table><tr><th>rule</th><th>SR</th><th>SPL</th><th>SDTW</th></tr>{rules}</table>
 <h2>Figures</h2>{_figures(report.rows)}
-<h2>Episodes</h2>
+<h2>Episodes</h2>{unmade}
 <label><input type="checkbox" id="errors-only"> errors only</label> (click a column to sort)
 <table id="episodes"><thead><tr>{"".join(f"<th>{_e(c)}</th>" for c in columns)}</tr></thead>
 <tbody>{"".join(body)}</tbody></table>
@@ -387,13 +428,15 @@ def write_report_pages(report: Any, folder: str | Path) -> Path:
     (the eval's output folder, where its rows' traces are relative to)."""
     out = Path(folder)
     pages: dict[str, str] = {}
+    failed: dict[str, str] = {}
     for row in report.rows:
         if row.trace and row.trace not in pages and (out / row.trace).is_file():
             try:
                 page = write_episode_page(out / row.trace)
-            except Exception:  # a trace that cannot be read gets no page; its row says so
+            except Exception as err:  # a trace that cannot be drawn gets no page; the report
+                failed[row.trace] = f"{type(err).__name__}: {err}"  # page lists it and why
                 continue
             pages[row.trace] = page.relative_to(out).as_posix()
     path = out / "report.html"
-    path.write_text(report_page(report, pages), encoding="utf-8")
+    path.write_text(report_page(report, pages, failed), encoding="utf-8")
     return path

@@ -28,6 +28,7 @@ from ..errors import CapReachedError, InvalidInputError
 from ..navigator import Navigator
 from ..protocols import Robot, Sensor, Usage
 from ..records import EpisodeResult, StepRecord, sum_usage
+from ..topdown import EpisodeMap, write_episode_map
 from . import metrics
 from .costs import Price, cost_usd, price_for
 from .outcomes import infrastructure_failure
@@ -51,7 +52,9 @@ class Environment(Protocol):
     ``robot`` are what the navigator drives; ``position()`` is the agent's
     position in the episode's coordinates (habitat coordinates for R2R-CE),
     read after every step; ``geodesic_distance(a, b)`` is the shortest
-    walkable distance between two positions (metres).
+    walkable distance between two positions (metres). Optional: ``path()``, every position
+    passed through (the dense path the metrics use), and ``top_down_view()``, the navigable
+    area as a :class:`~fastsmartway.topdown.TopDownView` (the episode map's background).
     """
 
     @property
@@ -171,6 +174,21 @@ class _Walk:
         return navigator.result()
 
 
+def _write_map(trace: Path, episode: Episode, env: Environment, path: Sequence[Vec3]) -> None:
+    """Beside the trace, the episode's map (``<trace stem>.map.npz``): the episode, the path
+    taken, and the environment's top-down view when it has one; a view that fails leaves the
+    map without it and the map says why (the run's score never depends on its map)."""
+    view, why = None, "the environment offers no top-down view"
+    make_view = getattr(env, "top_down_view", None)
+    if callable(make_view):
+        try:
+            view, why = make_view(), ""
+        except Exception as err:  # recorded in the map, which the episode page shows
+            why = f"the top-down view failed: {type(err).__name__}: {err}"
+            log.warning("episode %s: %s", episode.episode_id, why)
+    write_episode_map(trace.with_suffix(".map.npz"), EpisodeMap.of(episode, path, view, why))
+
+
 def _usage_fields(
     records: Sequence[StepRecord], prices: Mapping[str, Price] | None
 ) -> dict[str, Any]:
@@ -240,6 +258,8 @@ def run_episode(
         env.reset(episode)
         walk = _Walk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
         result = walk.run(episode, trace)
+        if trace is not None and trace.is_file():
+            _write_map(trace, episode, env, walk.positions)
         base.update(_usage_fields(result.records, prices), done_reason=result.done_reason,
                     positions=_compact(walk.positions),
                     endpoints=_compact(walk.endpoints))  # fmt: skip

@@ -10,7 +10,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .backend import BRIDGE_SCRIPT, BridgeBackend, HabitatBackend, in_process_backend
+from .backend import (
+    BRIDGE_SCRIPT,
+    BridgeBackend,
+    HabitatBackend,
+    TopDownBackend,
+    in_process_backend,
+)
 from .environment import HabitatConfig, HabitatEnvironment, HabitatFactory, resolve_scene
 
 __all__ = [
@@ -20,6 +26,7 @@ __all__ = [
     "HabitatConfig",
     "HabitatEnvironment",
     "HabitatFactory",
+    "TopDownBackend",
     "in_process_backend",
     "opennav100_ids",
     "resolve_scene",

@@ -21,7 +21,8 @@ import numpy.typing as npt
 
 from ..errors import SimulatorError
 
-__all__ = ["BRIDGE_SCRIPT", "BridgeBackend", "HabitatBackend", "in_process_backend"]
+__all__ = ["BRIDGE_SCRIPT", "BridgeBackend", "HabitatBackend", "TopDownBackend",
+           "in_process_backend"]  # fmt: skip
 
 Vec3 = Sequence[float]
 BRIDGE_SCRIPT = Path(__file__).with_name("bridge_server.py")
@@ -60,6 +61,21 @@ class HabitatBackend(Protocol):
     def geodesic_distance(self, a: Vec3, b: Vec3) -> float: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class TopDownBackend(Protocol):
+    """A backend that can also show the navmesh from above (optional: a backend without it
+    runs episodes as well; their maps then have no navigable area).
+
+    ``topdown_view(meters_per_pixel, height)`` is habitat's ``pathfinder.get_topdown_view``
+    (a bool ``(rows, cols)`` grid, rows along +z, columns along +x, starting at the navmesh
+    bounds' lower corner) with ``pathfinder.get_bounds()`` as ``[[x, y, z], [x, y, z]]``.
+    """
+
+    def topdown_view(
+        self, meters_per_pixel: float, height: float
+    ) -> tuple[npt.NDArray[np.bool_], list[list[float]]]: ...
 
 
 def in_process_backend(**sensors: Any) -> HabitatBackend:
@@ -256,6 +272,16 @@ class BridgeBackend:
     def geodesic_distance(self, a: Vec3, b: Vec3) -> float:
         result, _ = self._call("geodesic_distance", [float(c) for c in a], [float(c) for c in b])
         return float(result)
+
+    def topdown_view(
+        self, meters_per_pixel: float, height: float
+    ) -> tuple[npt.NDArray[np.bool_], list[list[float]]]:
+        result, arrays = self._call("topdown_view", float(meters_per_pixel), float(height))
+        if len(arrays) != 1 or arrays[0].ndim != 2 or not isinstance(result, list):
+            raise self._fail(
+                "topdown_view", "broke the protocol (expected one 2-D grid and bounds)"
+            )
+        return arrays[0].astype(bool), [[float(c) for c in corner] for corner in result]
 
     def close(self) -> None:
         """End the bridge's process and close its pipes, within about 15 s whatever it does."""

@@ -10,7 +10,8 @@ The same ``HabitatSimBackend`` class serves in-process use when ``import habitat
 (``fastsmartway.habitat.backend`` imports this file). Protocol (``docs/habitat.md``): one JSON
 line per request ``{"call": name, "args": [...]}``; each reply is a JSON line ``{"ok": result,
 "arrays": [[dtype, shape], ...]}`` followed by the arrays' raw bytes in order, or
-``{"error": type, "message": text}``. Arrays travel as raw little-endian bytes.
+``{"error": type, "message": text}``. Arrays travel as raw little-endian bytes: ``render``'s
+frames (``ok`` is null) and ``topdown_view``'s grid (``ok`` holds the navmesh bounds).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import sys
 import numpy as np
 
 CALLS = ("load_scene", "set_agent_state", "get_agent_state", "render", "try_step",
-         "geodesic_distance", "close")  # fmt: skip
+         "geodesic_distance", "topdown_view", "close")  # fmt: skip
 
 
 def _yaw_quaternion(yaw_deg):
@@ -148,6 +149,20 @@ class HabitatSimBackend:
         found = self.sim.pathfinder.find_path(path)
         return float(path.geodesic_distance) if found else math.inf
 
+    def topdown_view(self, meters_per_pixel, height):
+        """``pathfinder.get_topdown_view`` (a bool grid, rows along +z, columns along +x, from
+        the navmesh bounds' lower corner) and ``get_bounds()`` as two lists. Called with its two
+        arguments positionally: 0.1.7 and 0.2.0 bind no ``eps`` (later releases default it to
+        0.5, the slack 0.1.7 hard-codes); the grid may come Fortran-ordered (an Eigen matrix)
+        and the bounds as numpy arrays (0.2.x) or Magnum vectors (0.3)."""
+        pathfinder = self.sim.pathfinder
+        if not pathfinder.is_loaded:
+            raise RuntimeError("the scene has no navmesh loaded: no top-down view")
+        grid = pathfinder.get_topdown_view(float(meters_per_pixel), float(height))
+        lower, upper = pathfinder.get_bounds()
+        bounds = [[float(c) for c in lower], [float(c) for c in upper]]
+        return np.ascontiguousarray(np.asarray(grid, dtype=bool)), bounds
+
     def close(self):
         if self.sim is not None:
             self.sim.close()
@@ -183,6 +198,8 @@ def serve(backend, reader=None, writer=None):
             continue
         if call == "render":
             _write(writer, {"ok": None}, result)
+        elif call == "topdown_view":  # the grid travels as an array, the bounds in the header
+            _write(writer, {"ok": result[1]}, [result[0]])
         else:
             _write(writer, {"ok": result})
         if call == "close":

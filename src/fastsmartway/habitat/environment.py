@@ -31,7 +31,8 @@ from ..episode import (
 )
 from ..errors import DatasetError, InvalidInputError, SimulatorError
 from ..protocols import Command, MotionResult, Pose, Stop
-from .backend import BridgeBackend, HabitatBackend, in_process_backend
+from ..topdown import TopDownView
+from .backend import BridgeBackend, HabitatBackend, TopDownBackend, in_process_backend
 
 __all__ = ["HabitatConfig", "HabitatEnvironment", "HabitatFactory", "resolve_scene"]
 
@@ -134,6 +135,7 @@ class HabitatEnvironment:
         self._position: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_deg = 0.0
         self._path: list[Vec3] = []
+        self._views: dict[tuple[str, float, float], TopDownView] = {}
 
     # -- Environment -------------------------------------------------------------------------
 
@@ -189,6 +191,32 @@ class HabitatEnvironment:
 
     def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
         return float(self.backend.geodesic_distance(list(a), list(b)))
+
+    def top_down_view(self, meters_per_pixel: float = 0.05) -> TopDownView:
+        """The navmesh seen from above at the episode's start height (habitat's
+        ``get_topdown_view``), once per scene and floor: the episode map's background.
+
+        Raises:
+            SimulatorError: the backend has no ``topdown_view`` (a backend of its own that
+                predates it; the map is drawn without the navigable area), or habitat failed.
+        """
+        if self.episode is None or self._scene is None:
+            raise InvalidInputError("top_down_view() before reset(episode)")
+        if not isinstance(self.backend, TopDownBackend):
+            raise SimulatorError(
+                f"the habitat backend {type(self.backend).__name__} has no topdown_view"
+            )
+        height = round(float(self.episode.start_position[1]), 2)
+        key = (self._scene, height, float(meters_per_pixel))
+        if key not in self._views:
+            try:
+                grid, bounds = self.backend.topdown_view(float(meters_per_pixel), height)
+            except SimulatorError:
+                raise
+            except Exception as err:  # habitat-sim in-process raises bare RuntimeErrors
+                raise SimulatorError(f"habitat topdown_view: {type(err).__name__}: {err}") from err
+            self._views[key] = TopDownView.from_habitat(grid, bounds, meters_per_pixel, height)
+        return self._views[key]
 
     # -- Sensor ------------------------------------------------------------------------------
 

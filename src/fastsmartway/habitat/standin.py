@@ -4,8 +4,8 @@ It follows :class:`~fastsmartway.habitat.backend.HabitatBackend` call for call, 
 frame, so the adapter's whole logic, the bridge protocol and the CLI run end to end where
 habitat-sim cannot be installed. Scenes are procedural: ``.../proc-<seed>/proc-<seed>.glb``
 loads :func:`fastsmartway.sim.generate_scene` with that seed (the files themselves are only
-checked to exist, as habitat would). ``try_step`` stops at the first blocked 2 cm instead of
-sliding along walls as habitat's navmesh does: the one behavioural difference.
+checked to exist, as habitat would). ``try_step`` slides along walls in 2 cm sub-steps, as
+habitat's navmesh does; ``topdown_view`` copies ``getTopDownView``'s truncation and sampling.
 """
 
 from __future__ import annotations
@@ -118,6 +118,43 @@ class SimulatorBackend:
 
     def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
         return float(self._world().geodesic_distance(a, b))
+
+    def topdown_view(
+        self, meters_per_pixel: float, height: float
+    ) -> tuple[npt.NDArray[np.bool_], list[list[float]]]:
+        """As habitat's ``PathFinder::getTopDownView`` on a navmesh of the free floor (height
+        0): bounds are the free cells' box; the grid has ``int(span / meters_per_pixel)`` rows
+        and columns (truncated: the last part-cell is dropped), samples start at the lower
+        corner and step by repeated float32 addition, and a sample is navigable when it is free
+        floor within 0.5 m of ``height`` (a slice at another floor's height is empty)."""
+        grid = self._world().grid
+        rows, cols = np.nonzero(grid.free)
+        if rows.size == 0:
+            raise InvalidInputError("the scene has no navigable floor")
+        res = grid.resolution_m
+        wx0, wx1 = grid.x0 + cols.min() * res, grid.x0 + (cols.max() + 1) * res  # world X
+        wy0, wy1 = grid.y0 + rows.min() * res, grid.y0 + (rows.max() + 1) * res  # world Y
+        lower = [-wy1, 0.0, -wx1]  # habitat x = -Y, z = -X
+        upper = [-wy0, 0.0, -wx0]
+        step = np.float32(meters_per_pixel)
+        x_res = int(np.float32(upper[0] - lower[0]) / step)
+        z_res = int(np.float32(upper[2] - lower[2]) / step)
+
+        def samples(start: float, n: int) -> npt.NDArray[np.float32]:
+            steps = np.full(n, step, dtype=np.float32)
+            steps[0] = np.float32(start) if n else steps[0]
+            return np.add.accumulate(steps, dtype=np.float32)
+
+        hx, hz = samples(lower[0], x_res), samples(lower[2], z_res)
+        world_x, world_y = -hz[:, None].astype(np.float64), -hx[None, :].astype(np.float64)
+        col = np.floor((world_x - grid.x0) / res).astype(np.int64)
+        row = np.floor((world_y - grid.y0) / res).astype(np.int64)
+        row, col = np.broadcast_arrays(row, col)
+        inside = (row >= 0) & (row < grid.free.shape[0]) & (col >= 0) & (col < grid.free.shape[1])
+        navigable = np.zeros((z_res, x_res), dtype=bool)
+        if abs(float(height)) <= 0.5:
+            navigable[inside] = grid.free[row[inside], col[inside]]
+        return navigable, [lower, upper]
 
     def close(self) -> None:
         self.sim = None

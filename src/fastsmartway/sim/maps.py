@@ -1,17 +1,23 @@
-"""A top-down PNG map of an episode, drawn with Pillow."""
+"""Top-down PNG maps of an episode, drawn with Pillow: the built-in simulator's scene, or
+habitat's navigable area from an :class:`~fastsmartway.topdown.EpisodeMap`."""
 
 from __future__ import annotations
 
 import math
 import os
 from collections.abc import Sequence
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
-from ..episode import Episode, habitat_to_world
+import numpy as np
+
+from ..episode import Vec3, habitat_to_world
 from .scene import LABELS, ROOM_TYPES, Scene
 from .simulator import N_LABELS, PALETTE
 
-__all__ = ["draw_map", "font", "nice_step"]
+if TYPE_CHECKING:
+    from ..topdown import EpisodeMap, TopDownView
+
+__all__ = ["draw_episode_map", "draw_map", "font", "nice_step"]
 
 
 _FONTS = ("DejaVuSans.ttf", "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -52,11 +58,78 @@ def _label(draw: Any, xy: tuple[float, float], text: str, size: tuple[int, int],
     draw.text((x, y), text, font=face, **kw)
 
 
+class _Overlay(Protocol):
+    """What the paths drawn over a map need: an :class:`~fastsmartway.episode.Episode` or an
+    :class:`~fastsmartway.topdown.EpisodeMap` (habitat's frame)."""
+
+    @property
+    def start_position(self) -> Vec3: ...
+    @property
+    def goal_position(self) -> Vec3: ...
+    @property
+    def goal_radius(self) -> float | None: ...
+    @property
+    def reference_path(self) -> tuple[Vec3, ...]: ...
+
+
+class _Canvas:
+    """A white map of the world rectangle ``bounds`` with a margin, a title band above and a
+    legend band below; ``px`` places a world point."""
+
+    def __init__(self, bounds: tuple[float, float, float, float], pixels_per_m: int,
+                 legend: Sequence[LegendItem], background: tuple[int, int, int] = (255, 255, 255),
+                 ) -> None:  # fmt: skip
+        from PIL import Image, ImageDraw
+
+        self.x0, self.y0, self.x1, self.y1 = bounds
+        self.ppm, self.margin, self.band = pixels_per_m, 0.5, 28
+        self.small, self.big = font(11), font(14)
+        self.width = int((self.x1 - self.x0 + 2 * self.margin) * pixels_per_m)
+        self.legend = _legend_layout(legend, self.width, self.small)
+        rows = 1 + max((row for _, row, _ in self.legend), default=-1)
+        self.legend_h = 6 + rows * LEGEND_ROW if rows else 0
+        self.height = int((self.y1 - self.y0 + 2 * self.margin) * pixels_per_m) + self.band
+        self.height += self.legend_h
+        self.image = Image.new("RGB", (self.width, self.height), background)
+        self.draw = ImageDraw.Draw(self.image)
+
+    def px(self, x: float, y: float) -> tuple[float, float]:
+        return ((x - self.x0 + self.margin) * self.ppm,
+                self.band + (self.y1 + self.margin - y) * self.ppm)  # fmt: skip
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return (self.width, self.height)
+
+    def paths(self, episode: _Overlay | None, agent_path: Sequence[tuple[float, float]]) -> None:
+        """The episode's reference, start and goal, then the agent's path and stop point."""
+        if episode is not None:
+            _draw_episode(self.draw, self.px, episode, self.ppm)
+        if agent_path:
+            points = [self.px(*p) for p in agent_path]
+            if len(points) > 1:
+                self.draw.line(points, fill=(30, 80, 220), width=3)
+            ex, ey = points[-1]
+            self.draw.rectangle([ex - 6, ey - 6, ex + 6, ey + 6], outline=(30, 80, 220), width=3)
+
+    def save(self, path: str | os.PathLike[str] | IO[bytes], title: str | None) -> None:
+        """The title band (with a scale bar where it fits) and the legend, then the PNG."""
+        draw, width = self.draw, self.width
+        draw.rectangle([0, 0, width, self.band], fill=(32, 48, 60))
+        heading = title or "fastsmartway map"
+        draw.text((8, 6), heading, font=self.big, fill=(255, 255, 255))
+        if draw.textlength(heading, font=self.big) + 2.5 * self.ppm + 60 < width:  # room for it
+            _scale_bar(draw, width, self.ppm, self.small)
+        if self.legend:
+            _legend(draw, width, self.height - self.legend_h, self.small, self.legend)
+        self.image.save(path if hasattr(path, "write") else os.fspath(path), format="PNG")
+
+
 def draw_map(
     scene: Scene,
     path: str | os.PathLike[str] | IO[bytes],
     *,
-    episode: Episode | None = None,
+    episode: _Overlay | None = None,
     agent_path: Sequence[tuple[float, float]] = (),
     pixels_per_m: int = 40,
     title: str | None = None,
@@ -66,20 +139,8 @@ def draw_map(
     path (blue), start (circle), goal (cross) with its success radius, and stop point (square);
     a title band (``title``, e.g. the outcome), a legend (``legend``) and a scale bar; labels never
     clipped. ``path`` is a file name or a binary file the PNG is written to."""
-    from PIL import Image, ImageDraw
-
-    x0, y0, x1, y1 = scene.bounds
-    margin, band, legend_h = 0.5, 28, 30 if legend else 0
-    width = int((x1 - x0 + 2 * margin) * pixels_per_m)
-    height = int((y1 - y0 + 2 * margin) * pixels_per_m) + band + legend_h
-
-    def px(x: float, y: float) -> tuple[float, float]:
-        return ((x - x0 + margin) * pixels_per_m, band + (y1 + margin - y) * pixels_per_m)
-
-    image = Image.new("RGB", (width, height), (255, 255, 255))
-    draw = ImageDraw.Draw(image)
-    small, big = font(11), font(14)
-    size = (width, height)
+    canvas = _Canvas(scene.bounds, pixels_per_m, LEGEND if legend else ())
+    draw, px, size, small = canvas.draw, canvas.px, canvas.size, canvas.small
     for room in scene.rooms:
         colour = tuple(int(c) for c in PALETTE[N_LABELS + ROOM_TYPES.index(room.type)])
         draw.rectangle([px(room.x0, room.y1), px(room.x1, room.y0)], fill=colour)
@@ -94,25 +155,68 @@ def draw_map(
         _label(draw, px(*room.centre), room.name, size, font=small, fill=(40, 40, 40))
     for piece in scene.furniture:
         _label(draw, px(*piece.centre), piece.label, size, font=small, fill=(0, 0, 0))
-    if episode is not None:
-        _draw_episode(draw, px, episode, pixels_per_m)
-    if agent_path:
-        points = [px(*p) for p in agent_path]
-        if len(points) > 1:
-            draw.line(points, fill=(30, 80, 220), width=3)
-        ex, ey = points[-1]
-        draw.rectangle([ex - 6, ey - 6, ex + 6, ey + 6], outline=(30, 80, 220), width=3)
-    draw.rectangle([0, 0, width, band], fill=(32, 48, 60))
-    heading = title or "fastsmartway map"
-    draw.text((8, 6), heading, font=big, fill=(255, 255, 255))
-    if draw.textlength(heading, font=big) + 2.5 * pixels_per_m + 60 < width:  # room for it
-        _scale_bar(draw, width, pixels_per_m, small)
-    if legend:
-        _legend(draw, width, height - legend_h, pixels_per_m, small)
-    image.save(path if hasattr(path, "write") else os.fspath(path), format="PNG")
+    canvas.paths(episode, agent_path)
+    canvas.save(path, title)
 
 
-def _draw_episode(draw: Any, px: Any, episode: Episode, pixels_per_m: int) -> None:
+NAVIGABLE, OUTSIDE = (250, 250, 250), (196, 198, 204)
+"""Habitat maps' colours: the navmesh's floor and everything else."""
+
+
+def draw_episode_map(
+    episode_map: EpisodeMap,
+    path: str | os.PathLike[str] | IO[bytes],
+    *,
+    agent_path: Sequence[tuple[float, float]] | None = None,
+    pixels_per_m: int = 40,
+    title: str | None = None,
+    legend: bool = True,
+    margin_m: float = 2.0,
+) -> None:
+    """A habitat episode's map: the navigable area (habitat's top-down view of the navmesh, when
+    the map has one) around the episode, ``margin_m`` beyond its start, goal and paths, with the
+    same overlays, title, legend and scale bar as :func:`draw_map`. ``agent_path`` (world
+    ``(X, Y)`` points) replaces the map's own dense path (the path so far, on a step's map)."""
+    if agent_path is None:
+        agent_path = [habitat_to_world(p)[:2] for p in episode_map.path]
+    points = episode_map.world_points() + list(agent_path)
+    gx, gy = habitat_to_world(episode_map.goal_position)[:2]
+    radius = episode_map.goal_radius or 3.0  # the circle drawn around the goal stays whole
+    xs = [p[0] for p in points] + [gx - radius, gx + radius]
+    ys = [p[1] for p in points] + [gy - radius, gy + radius]
+    bounds = (min(xs) - margin_m, min(ys) - margin_m, max(xs) + margin_m, max(ys) + margin_m)
+    view = episode_map.view
+    items = (*LEGEND, ("swatch", NAVIGABLE, "navigable")) if view is not None else LEGEND
+    canvas = _Canvas(bounds, pixels_per_m, items if legend else (),
+                     OUTSIDE if view is not None else NAVIGABLE)  # fmt: skip
+    if view is not None:
+        _paste_view(canvas, view)
+    canvas.paths(episode_map, agent_path)
+    canvas.save(path, title)
+
+
+def _paste_view(canvas: _Canvas, view: TopDownView) -> None:
+    """The part of ``view`` inside the canvas, scaled to it (one sample: one square cell)."""
+    from PIL import Image
+
+    grid, (gx0, _, _, gy1) = view.world_image()
+    m = view.meters_per_pixel
+    left, top = canvas.x0 - canvas.margin, canvas.y1 + canvas.margin
+    right, bottom = canvas.x1 + canvas.margin, canvas.y0 - canvas.margin
+    c0, c1 = max(0, math.floor((left - gx0) / m)), min(grid.shape[1], math.ceil((right - gx0) / m))
+    r0, r1 = max(0, math.floor((gy1 - top) / m)), min(grid.shape[0], math.ceil((gy1 - bottom) / m))
+    if c1 <= c0 or r1 <= r0:
+        return
+    colours = np.asarray([OUTSIDE, NAVIGABLE], dtype=np.uint8)
+    part = colours[grid[r0:r1, c0:c1].astype(np.intp)]
+    tile = Image.fromarray(np.ascontiguousarray(part, dtype=np.uint8), "RGB")
+    x, y = canvas.px(gx0 + c0 * m, gy1 - r0 * m)
+    w = max(1, round((c1 - c0) * m * canvas.ppm))
+    h = max(1, round((r1 - r0) * m * canvas.ppm))
+    canvas.image.paste(tile.resize((w, h), Image.Resampling.NEAREST), (round(x), round(y)))
+
+
+def _draw_episode(draw: Any, px: Any, episode: _Overlay, pixels_per_m: int) -> None:
     reference = [px(*habitat_to_world(p)[:2]) for p in episode.reference_path]
     if len(reference) > 1:
         draw.line(reference, fill=(40, 170, 60), width=4)
@@ -125,15 +229,39 @@ def _draw_episode(draw: Any, px: Any, episode: Episode, pixels_per_m: int) -> No
     draw.ellipse([gx - radius, gy - radius, gx + radius, gy + radius], outline=(200, 30, 30))
 
 
-def _legend(draw: Any, width: int, top: int, pixels_per_m: int, face: Any) -> None:
-    """The legend's symbols and a scale bar along the bottom band."""
-    draw.rectangle([0, top, width, top + 30], fill=(245, 245, 245))
-    y = top + 15
-    x = 8.0
-    items = (("line", (40, 170, 60), "reference path"), ("line", (30, 80, 220), "agent path"),
-             ("start", (0, 0, 0), "start"), ("goal", (200, 30, 30), "goal, success radius"),
-             ("stop", (30, 80, 220), "stop"))  # fmt: skip
-    for kind, colour, text in items:
+LegendItem = tuple[str, tuple[int, int, int], str]
+"""A legend entry: its symbol's kind, colour and text."""
+
+LEGEND: tuple[LegendItem, ...] = (
+    ("line", (40, 170, 60), "reference path"), ("line", (30, 80, 220), "agent path"),
+    ("start", (0, 0, 0), "start"), ("goal", (200, 30, 30), "goal, success radius"),
+    ("stop", (30, 80, 220), "stop"),
+)  # fmt: skip
+LEGEND_ROW = 24
+"""The height of one row of the legend band (px)."""
+
+
+def _legend_layout(
+    items: Sequence[LegendItem], width: int, face: Any
+) -> list[tuple[float, int, LegendItem]]:
+    """Each item's ``x`` and row: left to right, wrapping to a new row where the next item
+    would pass the right edge (never clipped)."""
+    placed, x, row = [], 8.0, 0
+    for item in items:
+        span = 22 + face.getlength(item[2])
+        if x > 8.0 and x + span > width - 4:
+            x, row = 8.0, row + 1
+        placed.append((x, row, item))
+        x += span + 8
+    return placed
+
+
+def _legend(draw: Any, width: int, top: int, face: Any, placed: Sequence[Any]) -> None:
+    """The legend's symbols along the bottom band, as laid out by :func:`_legend_layout`."""
+    rows = 1 + max((row for _, row, _ in placed), default=0)
+    draw.rectangle([0, top, width, top + 6 + rows * LEGEND_ROW], fill=(245, 245, 245))
+    for x, row, (kind, colour, text) in placed:
+        y = top + 3 + row * LEGEND_ROW + LEGEND_ROW / 2
         if kind == "line":
             draw.line([x, y, x + 18, y], fill=colour, width=3)
         elif kind == "start":
@@ -141,10 +269,11 @@ def _legend(draw: Any, width: int, top: int, pixels_per_m: int, face: Any) -> No
         elif kind == "goal":
             draw.line([x + 3, y - 6, x + 15, y + 6], fill=colour, width=3)
             draw.line([x + 3, y + 6, x + 15, y - 6], fill=colour, width=3)
+        elif kind == "swatch":
+            draw.rectangle([x + 3, y - 6, x + 15, y + 6], fill=colour, outline=(90, 90, 90))
         else:
             draw.rectangle([x + 3, y - 6, x + 15, y + 6], outline=colour, width=2)
         draw.text((x + 22, y - 7), text, font=face, fill=(30, 30, 30))
-        x += 30 + draw.textlength(text, font=face)
 
 
 def _scale_bar(draw: Any, width: int, pixels_per_m: int, face: Any) -> None:

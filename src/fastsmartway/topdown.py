@@ -1,0 +1,197 @@
+"""An episode's top-down map: the scene's navigable area seen from above, where the episode
+went, and its file form beside a trace (``<trace stem>.map.npz``, docs/viewer.md).
+
+A :class:`TopDownView` is what habitat's ``pathfinder.get_topdown_view(meters_per_pixel,
+height)`` returns, with the navmesh's bounds that place it: a boolean grid whose row ``h`` and
+column ``w`` say whether the navmesh is within 0.5 m (vertically) of the point
+``(lower_x + w * meters_per_pixel, height, lower_z + h * meters_per_pixel)``, in habitat's frame.
+An :class:`EpisodeMap` adds the episode (reference path, start, goal and its radius) and the
+path the agent took, dense as the environment recorded it; the view is optional (the built-in
+simulator's scene is drawn from its own file), and a map without one says why.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .episode import Episode, Vec3, habitat_to_world
+from .errors import InvalidInputError, TraceError
+
+__all__ = ["MAP_FORMAT", "EpisodeMap", "TopDownView", "read_episode_map", "write_episode_map"]
+
+MAP_FORMAT = "fastsmartway-map/1"
+"""The map file's format, stored in it."""
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TopDownView:
+    """A scene's navigable area at one height, in habitat's layout (module docstring).
+
+    Attributes:
+        navigable: ``(rows, cols)`` bool, rows along habitat's +z, columns along +x.
+        lower_x, lower_z: habitat's ``x`` and ``z`` of the sample of row 0, column 0 (the
+            navmesh bounds' lower corner).
+        meters_per_pixel: the spacing of the samples.
+        height: habitat's ``y`` of the slice (the episode's start height).
+    """
+
+    navigable: npt.NDArray[np.bool_]
+    lower_x: float
+    lower_z: float
+    meters_per_pixel: float
+    height: float
+
+    def __post_init__(self) -> None:
+        grid = np.asarray(self.navigable)
+        if grid.ndim != 2 or grid.dtype != np.bool_:
+            raise InvalidInputError(
+                f"TopDownView.navigable: expected a 2-D bool array, got {grid.dtype} {grid.shape}"
+            )
+        if not (np.isfinite(self.meters_per_pixel) and self.meters_per_pixel > 0):
+            raise InvalidInputError(
+                f"TopDownView.meters_per_pixel: expected a positive number, got "
+                f"{self.meters_per_pixel!r}"
+            )
+        object.__setattr__(self, "navigable", np.ascontiguousarray(grid))
+
+    @classmethod
+    def from_habitat(
+        cls, grid: Any, bounds: Sequence[Sequence[float]], meters_per_pixel: float, height: float
+    ) -> TopDownView:
+        """The view from ``get_topdown_view``'s grid and ``get_bounds()``'s two corners (either
+        order: habitat starts the grid at the smaller ``x`` and ``z`` of the two)."""
+        (ax, _, az), (bx, _, bz) = ([float(c) for c in corner] for corner in bounds)
+        return cls(np.asarray(grid, dtype=bool), min(ax, bx), min(az, bz),
+                   float(meters_per_pixel), float(height))  # fmt: skip
+
+    def world_image(self) -> tuple[npt.NDArray[np.bool_], tuple[float, float, float, float]]:
+        """The grid turned into the world frame (docs/conventions.md: ``X = -z``, ``Y = -x``),
+        row 0 at the largest ``Y``, column 0 at the smallest ``X``, each sample the centre of its
+        cell; and the world rectangle ``(X0, Y0, X1, Y1)`` it covers."""
+        rows, cols = self.navigable.shape
+        m = self.meters_per_pixel
+        image = self.navigable.T[:, ::-1]  # rows: +x (world -Y); columns: -z (world +X)
+        x0 = -(self.lower_z + (rows - 0.5) * m)
+        x1 = -(self.lower_z - 0.5 * m)
+        y0 = -(self.lower_x + (cols - 0.5) * m)
+        y1 = -(self.lower_x - 0.5 * m)
+        return np.ascontiguousarray(image), (x0, y0, x1, y1)
+
+
+def _points(name: str, value: Any) -> tuple[Vec3, ...]:
+    """``value`` as a tuple of ``(x, y, z)`` floats (habitat's frame)."""
+    array = np.asarray(value, dtype=np.float64) if len(value) else np.zeros((0, 3))
+    if array.ndim != 2 or array.shape[1] != 3 or not np.all(np.isfinite(array)):
+        raise InvalidInputError(
+            f"EpisodeMap.{name}: expected finite [x, y, z] points, got an array of shape "
+            f"{array.shape}"
+        )
+    return tuple((float(p[0]), float(p[1]), float(p[2])) for p in array)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class EpisodeMap:
+    """What an episode's map shows, in habitat's frame; the attribute names are
+    :class:`~fastsmartway.episode.Episode` 's, so the simulator's map draws either.
+
+    Attributes:
+        episode_id, scene_id: the episode's.
+        start_position, goal_position, goal_radius, reference_path: the episode's.
+        path: every position the agent passed through (the environment's dense path).
+        view: the navigable area, or None (then ``why_no_view`` says why).
+    """
+
+    episode_id: str
+    scene_id: str
+    start_position: Vec3
+    goal_position: Vec3
+    goal_radius: float | None
+    reference_path: tuple[Vec3, ...]
+    path: tuple[Vec3, ...] = ()
+    view: TopDownView | None = None
+    why_no_view: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("start_position", "goal_position"):
+            object.__setattr__(self, name, _points(name, [getattr(self, name)])[0])
+        object.__setattr__(self, "reference_path", _points("reference_path", self.reference_path))
+        object.__setattr__(self, "path", _points("path", self.path))
+
+    @classmethod
+    def of(
+        cls,
+        episode: Episode,
+        path: Sequence[Sequence[float]],
+        view: TopDownView | None,
+        why_no_view: str = "",
+    ) -> EpisodeMap:
+        return cls(str(episode.episode_id), episode.scene_id, episode.start_position,
+                   episode.goal_position, episode.goal_radius, episode.reference_path,
+                   _points("path", path), view, why_no_view)  # fmt: skip
+
+    def world_points(self) -> list[tuple[float, float]]:
+        """Every point the map must show (start, goal, reference, path), in the world plane."""
+        points = [self.start_position, self.goal_position, *self.reference_path, *self.path]
+        return [habitat_to_world(p)[:2] for p in points]
+
+
+def write_episode_map(target: str | os.PathLike[str] | IO[bytes], episode_map: EpisodeMap) -> None:
+    """Write the map as a compressed ``.npz`` (numpy arrays only: it loads without pickle)."""
+    meta = {"format": MAP_FORMAT, "episode_id": episode_map.episode_id,
+            "scene_id": episode_map.scene_id, "goal_radius": episode_map.goal_radius,
+            "why_no_view": episode_map.why_no_view}  # fmt: skip
+    arrays: dict[str, Any] = {
+        "start": np.asarray(episode_map.start_position),
+        "goal": np.asarray(episode_map.goal_position),
+        "reference": np.asarray(episode_map.reference_path, dtype=np.float64).reshape(-1, 3),
+        "path": np.asarray(episode_map.path, dtype=np.float64).reshape(-1, 3),
+    }
+    view = episode_map.view
+    if view is not None:
+        arrays["navigable"] = view.navigable
+        meta.update(lower_x=view.lower_x, lower_z=view.lower_z,
+                    meters_per_pixel=view.meters_per_pixel, height=view.height)  # fmt: skip
+    arrays["meta"] = np.asarray(json.dumps(meta))
+    if hasattr(target, "write"):
+        np.savez_compressed(target, **arrays)
+        return
+    buffer = io.BytesIO()  # np.savez would append ".npz" to a name without it
+    np.savez_compressed(buffer, **arrays)
+    Path(os.fspath(target)).write_bytes(buffer.getvalue())
+
+
+def read_episode_map(path: str | os.PathLike[str]) -> EpisodeMap:
+    """The map written by :func:`write_episode_map`.
+
+    Raises:
+        TraceError: the file is not such a map (naming what is wrong with it).
+    """
+    name = os.fspath(path)
+    try:
+        with np.load(name, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+        meta = json.loads(str(arrays["meta"]))
+        if not isinstance(meta, dict) or meta.get("format") != MAP_FORMAT:
+            raise ValueError(f"expected format {MAP_FORMAT}, got {meta.get('format')!r}")
+        view = None
+        if "navigable" in arrays:
+            view = TopDownView(arrays["navigable"], float(meta["lower_x"]), float(meta["lower_z"]),
+                               float(meta["meters_per_pixel"]), float(meta["height"]))  # fmt: skip
+        radius = meta.get("goal_radius")
+        return EpisodeMap(
+            str(meta["episode_id"]), str(meta["scene_id"]), _points("start", [arrays["start"]])[0],
+            _points("goal", [arrays["goal"]])[0], None if radius is None else float(radius),
+            _points("reference_path", arrays["reference"]), _points("path", arrays["path"]),
+            view, str(meta.get("why_no_view", "")),
+        )  # fmt: skip
+    except (OSError, ValueError, KeyError, TypeError, InvalidInputError) as err:
+        raise TraceError(f"{name}: not a {MAP_FORMAT} map file: {err}") from err
