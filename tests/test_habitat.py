@@ -324,7 +324,29 @@ def test_habitat_check_passes_on_the_stand_in(scenes):
     env = HabitatEnvironment(SimulatorBackend(), scenes)
     checks = run_checks(env, r2r_episodes((5,))[0])
     assert [c.name for c in checks if not c.ok] == []
-    assert len(checks) == 6
+    assert len(checks) == 7
+
+
+class _MirroredTopDown(SimulatorBackend):
+    """A backend that gets the grid's orientation wrong (z reversed)."""
+
+    def topdown_view(self, meters_per_pixel, height):
+        grid, bounds = super().topdown_view(meters_per_pixel, height)
+        return grid[::-1], bounds
+
+
+def test_habitat_check_catches_a_top_down_view_that_does_not_line_up(scenes):
+    episode = r2r_episodes((5,))[0]
+    good = {c.name: c for c in run_checks(HabitatEnvironment(SimulatorBackend(), scenes), episode)}
+    bad = {c.name: c for c in run_checks(HabitatEnvironment(_MirroredTopDown(), scenes), episode)}
+    name = "top-down view (the pages' map)"
+    assert good[name].ok
+    assert not bad[name].ok
+    assert [n for n, c in bad.items() if not c.ok] == [name]
+    none = run_checks(HabitatEnvironment(_NoTopDown(), scenes), episode)
+    assert [c.measured for c in none if not c.ok] == [
+        "none: the habitat backend _NoTopDown has no topdown_view"
+    ]
 
 
 def test_cli_eval_r2r_ce_and_habitat_check(scenes, tmp_path):

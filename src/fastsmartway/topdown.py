@@ -73,6 +73,16 @@ class TopDownView:
         return cls(np.asarray(grid, dtype=bool), min(ax, bx), min(az, bz),
                    float(meters_per_pixel), float(height))  # fmt: skip
 
+    def navigable_at(self, position: Sequence[float], slack: int = 1) -> bool:
+        """Whether the sample nearest the habitat point ``position`` (its ``x`` and ``z``), or
+        one within ``slack`` samples of it, is navigable (False outside the grid)."""
+        rows, cols = self.navigable.shape
+        w = round((float(position[0]) - self.lower_x) / self.meters_per_pixel)
+        h = round((float(position[2]) - self.lower_z) / self.meters_per_pixel)
+        h0, h1 = max(0, h - slack), min(rows, h + slack + 1)
+        w0, w1 = max(0, w - slack), min(cols, w + slack + 1)
+        return h0 < h1 and w0 < w1 and bool(self.navigable[h0:h1, w0:w1].any())
+
     def world_image(self) -> tuple[npt.NDArray[np.bool_], tuple[float, float, float, float]]:
         """The grid turned into the world frame (docs/conventions.md: ``X = -z``, ``Y = -x``),
         row 0 at the largest ``Y``, column 0 at the smallest ``X``, each sample the centre of its

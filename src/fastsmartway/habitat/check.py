@@ -28,7 +28,7 @@ class Check:
 
 def run_checks(env: HabitatEnvironment, episode: Episode) -> list[Check]:
     """Load ``episode``'s scene and check depth units, yaw sign, camera height, geodesic
-    distance and the forward step on the real simulator (or a stand-in)."""
+    distance, the top-down view and the forward step on the real simulator (or a stand-in)."""
     env.reset(episode)
     view = env.observe([0.0])[0]
     return [
@@ -36,6 +36,7 @@ def run_checks(env: HabitatEnvironment, episode: Episode) -> list[Check]:
         _yaw_check(env, episode),
         _height_check(env, view),
         _geodesic_check(env, episode),
+        _top_down_check(env, episode),
         _step_check(env),
     ]
 
@@ -123,6 +124,26 @@ def _geodesic_check(env: HabitatEnvironment, episode: Episode) -> Check:
         f"{measured:.3f} m vs {given:.3f} m" if given else f"{measured:.3f} m",
         (bool(given) and abs(measured - float(given)) <= 0.01 * float(given)) or not given,
     )
+
+
+def _top_down_check(env: HabitatEnvironment, episode: Episode) -> Check:
+    # the episode pages' map: the navmesh seen from above must hold the episode where it is
+    from ..errors import SimulatorError
+
+    expected = "the start and its floor's reference waypoints on the view's floor"
+    try:
+        view = env.top_down_view()
+    except SimulatorError as err:
+        return Check("top-down view (the pages' map)", expected, f"none: {err}", False)
+    floor = [p for p in episode.reference_path if abs(p[1] - episode.start_position[1]) < 0.5]
+    points = [episode.start_position, *floor]
+    hits = sum(view.navigable_at(p) for p in points)
+    return Check(
+        "top-down view (the pages' map)", expected,
+        f"{hits} of {len(points)} on it ({view.navigable.shape[0]} x {view.navigable.shape[1]} "
+        f"at {view.meters_per_pixel:g} m)",
+        hits == len(points),
+    )  # fmt: skip
 
 
 def _step_check(env: HabitatEnvironment) -> Check:
