@@ -40,8 +40,12 @@ def test_the_demo_keeps_its_prompt_images_beside_the_trace(demo):
     import hashlib
 
     from fastsmartway.records import read_trace
+    from fastsmartway.topdown import read_episode_map
 
     trace = read_trace(demo / "trace.jsonl")
+    episode_map = read_episode_map(demo / "trace.map.npz")  # the episode and its dense path
+    assert len(episode_map.step_ends) == len(trace.records)
+    assert episode_map.view is None
     for record in trace.records:
         assert len(record.images) == (12 if record.phase != "step" else 3)
         for ref in record.images:
@@ -177,6 +181,7 @@ def test_a_habitat_evaluation_has_top_down_maps_in_chromium(browser, tmp_path):
     file holds habitat's top-down view, and its page shows it, whole and per step."""
     import sys
 
+    from fastsmartway.episode import habitat_to_world
     from fastsmartway.records import read_trace
     from fastsmartway.topdown import read_episode_map
     from test_habitat import STANDIN, r2r_episodes, write_r2r
@@ -198,7 +203,12 @@ def test_a_habitat_evaluation_has_top_down_maps_in_chromium(browser, tmp_path):
         episode_map = read_episode_map(page_path.with_suffix(".map.npz"))
         assert episode_map.view is not None
         assert episode_map.view.navigable.mean() > 0.2
-        steps = len(read_trace(page_path.with_suffix(".jsonl")).records)
+        records = read_trace(page_path.with_suffix(".jsonl")).records
+        steps = len(records)
+        assert len(episode_map.step_ends) == steps  # each step's end, found in the dense path
+        for record in records:  # the dense path so far ends where the robot reported it was
+            end = habitat_to_world(episode_map.path_after(record.index)[-1])
+            assert end[:2] == pytest.approx((record.pose.x, record.pose.y), abs=1e-6)
         page, errors = _watched(browser)
         page.goto(page_path.as_uri())
         assert errors == []
@@ -247,13 +257,14 @@ def test_the_habitat_map_shows_the_navigable_area_under_the_paths(tmp_path):
 
 
 def test_a_map_file_reads_back_and_a_foreign_one_is_refused(tmp_path):
-    from fastsmartway import TraceError
+    from fastsmartway import InvalidInputError, TraceError
     from fastsmartway.topdown import EpisodeMap, TopDownView, read_episode_map, write_episode_map
 
     grid = np.random.default_rng(0).random((7, 9)) > 0.5
+    path = ((1.0, 0.0, 2.0), (1.2, 0.0, 2.1), (1.4, 0.0, 2.2), (1.4, 0.0, 2.2))
     original = EpisodeMap("42", "mp3d/s/s.glb", (1.0, 0.0, 2.0), (3.0, 0.0, -1.0), 3.0,
-                          ((1.0, 0.0, 2.0), (3.0, 0.0, -1.0)), ((1.0, 0.0, 2.0), (1.2, 0.0, 2.1)),
-                          TopDownView(grid, -1.5, 2.5, 0.05, 0.12))  # fmt: skip
+                          ((1.0, 0.0, 2.0), (3.0, 0.0, -1.0)), path,
+                          TopDownView(grid, -1.5, 2.5, 0.05, 0.12), step_ends=(2, 2, 3))  # fmt: skip
     write_episode_map(tmp_path / "a.map.npz", original)
     back = read_episode_map(tmp_path / "a.map.npz")
     np.testing.assert_array_equal(back.view.navigable, grid)
@@ -262,6 +273,13 @@ def test_a_map_file_reads_back_and_a_foreign_one_is_refused(tmp_path):
     assert (back.episode_id, back.scene_id, back.goal_radius) == ("42", "mp3d/s/s.glb", 3.0)
     assert back.path == original.path
     assert back.reference_path == original.reference_path
+    assert back.step_ends == (2, 2, 3)
+    assert back.path_after(0) == path[:3]
+    assert back.path_after(3) is None  # a step the map does not know
+    with pytest.raises(InvalidInputError, match="step_ends"):
+        EpisodeMap("1", "s", path[0], path[1], 3.0, (), path, step_ends=(2, 1))
+    with pytest.raises(InvalidInputError, match="step_ends"):
+        EpisodeMap("1", "s", path[0], path[1], 3.0, (), path, step_ends=(4,))
     np.savez(tmp_path / "other.npz", meta=np.asarray('{"format": "something/9"}'))
     with pytest.raises(TraceError, match=r"not a fastsmartway-map/1 map file.*something/9"):
         read_episode_map(tmp_path / "other.npz")

@@ -596,8 +596,10 @@ def _demo(args: argparse.Namespace) -> int:
     trace = out / "trace.jsonl"
     trace.unlink(missing_ok=True)  # the demo replaces its own previous output (docs/simulator.md)
     navigator.reset(episode.instruction, trace_path=trace)
+    endpoints = [env.position()]  # after each step: where it ends in the dense path
     while not navigator.done:
         _print_step(navigator.step())
+        endpoints.append(env.position())
     result = navigator.result()
     navigator.close()
     positions = env.path()  # the dense path (every 0.25 m), as the evaluation scores it
@@ -608,7 +610,7 @@ def _demo(args: argparse.Namespace) -> int:
         f"SPL {m['spl']:.2f}, nDTW {m['ndtw']:.2f}, TL {m['path_length']:.2f} m, "
         f"OSR {m['oracle_success']:.0f}"
     )
-    _demo_pictures(out, scene, episode, positions, m, result)
+    _demo_pictures(out, scene, episode, (positions, endpoints), m, result)
     if "AuthenticationError" in (result.done_reason or ""):
         raise CommandError("the episode ended on an authentication error: check the API key")
     return 0
@@ -620,11 +622,11 @@ EXIT_ALL_ERRORS = 3
 """``eval``'s exit status when every episode run did (2 is a usage or configuration error)."""
 
 
-def _demo_pictures(
-    out: Path, scene: Any, episode: Any, positions: Any, m: Any, result: Any
-) -> None:
+def _demo_pictures(out: Path, scene: Any, episode: Any, paths: Any, m: Any, result: Any) -> None:
     """The demo's map.png (titled with the outcome), its scene.json and the episode's map file
-    (the episode page's maps: the floor plan from scene.json, the paths from the map file)."""
+    (the episode page's maps: the floor plan from scene.json, the paths from the map file);
+    ``paths``: the dense path, and the position after reset and after each step."""
+    positions, endpoints = paths
     from .episode import habitat_to_world
     from .sim import draw_map
     from .topdown import EpisodeMap, write_episode_map
@@ -636,7 +638,9 @@ def _demo_pictures(
     draw_map(scene, out / "map.png", episode=episode, agent_path=agent, title=title)
     (out / "scene.json").write_text(scene.to_json())
     why = "the built-in simulator's scene is drawn from scene.json"
-    write_episode_map(out / "trace.map.npz", EpisodeMap.of(episode, positions, None, why))
+    write_episode_map(
+        out / "trace.map.npz", EpisodeMap.of(episode, positions, None, why, endpoints)
+    )
     print(f"Wrote {out / 'trace.jsonl'}, {out / 'map.png'}, {out / 'scene.json'} and "
           f"{out / 'trace.map.npz'}")  # fmt: skip
 

@@ -118,6 +118,8 @@ class EpisodeMap:
         start_position, goal_position, goal_radius, reference_path: the episode's.
         path: every position the agent passed through (the environment's dense path).
         view: the navigable area, or None (then ``why_no_view`` says why).
+        step_ends: per step (the trace's record index), the index in ``path`` where it ended;
+            empty when unknown (the page then joins the reported poses).
     """
 
     episode_id: str
@@ -129,12 +131,20 @@ class EpisodeMap:
     path: tuple[Vec3, ...] = ()
     view: TopDownView | None = None
     why_no_view: str = ""
+    step_ends: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("start_position", "goal_position"):
             object.__setattr__(self, name, _points(name, [getattr(self, name)])[0])
         object.__setattr__(self, "reference_path", _points("reference_path", self.reference_path))
         object.__setattr__(self, "path", _points("path", self.path))
+        ends = tuple(int(i) for i in self.step_ends)
+        if any(not 0 <= i < len(self.path) for i in ends) or list(ends) != sorted(ends):
+            raise InvalidInputError(
+                f"EpisodeMap.step_ends: expected rising indices into the path of "
+                f"{len(self.path)} positions, got {ends[:8]}"
+            )
+        object.__setattr__(self, "step_ends", ends)
 
     @classmethod
     def of(
@@ -143,15 +153,39 @@ class EpisodeMap:
         path: Sequence[Sequence[float]],
         view: TopDownView | None,
         why_no_view: str = "",
+        endpoints: Sequence[Sequence[float]] = (),
     ) -> EpisodeMap:
+        """The map of ``episode``; ``endpoints``: the position after reset and after each step
+        (found in ``path`` in order, they give :attr:`step_ends`)."""
+        dense = _points("path", path)
         return cls(str(episode.episode_id), episode.scene_id, episode.start_position,
                    episode.goal_position, episode.goal_radius, episode.reference_path,
-                   _points("path", path), view, why_no_view)  # fmt: skip
+                   dense, view, why_no_view, _step_ends(dense, endpoints))  # fmt: skip
+
+    def path_after(self, step: int) -> tuple[Vec3, ...] | None:
+        """The dense path up to the end of step ``step``, or None when that is not known."""
+        if step >= len(self.step_ends):
+            return None
+        return self.path[: self.step_ends[step] + 1]
 
     def world_points(self) -> list[tuple[float, float]]:
         """Every point the map must show (start, goal, reference, path), in the world plane."""
         points = [self.start_position, self.goal_position, *self.reference_path, *self.path]
         return [habitat_to_world(p)[:2] for p in points]
+
+
+def _step_ends(path: tuple[Vec3, ...], endpoints: Sequence[Sequence[float]]) -> tuple[int, ...]:
+    """Where each step's endpoint (after the first, the start) lies in ``path``, searching on
+    from the previous one; empty if one is not found (the dense path is not the steps')."""
+    ends: list[int] = []
+    at = 0
+    for end in [tuple(float(c) for c in p) for p in endpoints][1:]:
+        while at < len(path) and max(abs(a - b) for a, b in zip(path[at], end, strict=True)) > 1e-6:
+            at += 1
+        if at == len(path):
+            return ()
+        ends.append(at)
+    return tuple(ends)
 
 
 def write_episode_map(target: str | os.PathLike[str] | IO[bytes], episode_map: EpisodeMap) -> None:
@@ -164,6 +198,7 @@ def write_episode_map(target: str | os.PathLike[str] | IO[bytes], episode_map: E
         "goal": np.asarray(episode_map.goal_position),
         "reference": np.asarray(episode_map.reference_path, dtype=np.float64).reshape(-1, 3),
         "path": np.asarray(episode_map.path, dtype=np.float64).reshape(-1, 3),
+        "step_ends": np.asarray(episode_map.step_ends, dtype=np.int64),
     }
     view = episode_map.view
     if view is not None:
@@ -202,6 +237,7 @@ def read_episode_map(path: str | os.PathLike[str]) -> EpisodeMap:
             _points("goal", [arrays["goal"]])[0], None if radius is None else float(radius),
             _points("reference_path", arrays["reference"]), _points("path", arrays["path"]),
             view, str(meta.get("why_no_view", "")),
+            tuple(int(i) for i in arrays.get("step_ends", ())),
         )  # fmt: skip
     except (OSError, ValueError, KeyError, TypeError, InvalidInputError) as err:
         raise TraceError(f"{name}: not a {MAP_FORMAT} map file: {err}") from err

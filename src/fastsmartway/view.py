@@ -205,6 +205,13 @@ class _MapSource:
     def drawable(self) -> bool:
         return self.scene is not None or self.episode_map is not None
 
+    def path_after(self, step: int) -> list[tuple[float, float]] | None:
+        """The dense path up to the end of ``step`` in the world plane, if the map file knows."""
+        from .episode import habitat_to_world
+
+        dense = None if self.episode_map is None else self.episode_map.path_after(step)
+        return None if dense is None else [habitat_to_world(p)[:2] for p in dense]
+
     def uri(self, poses: list[tuple[float, float]] | None, title: str, pixels_per_m: int) -> str:
         """A map with ``poses`` (world ``(X, Y)``; None: the map file's dense path) as the
         agent's path, as a PNG data URI (small ones without the legend)."""
@@ -227,8 +234,8 @@ class _MapSource:
 
 
 def _maps(trace: Trace, source: _MapSource) -> tuple[str, dict[int, str]]:
-    """The whole path's map, and per step the map of the path so far (the robot's reported
-    poses up to that step)."""
+    """The whole path's map, and per step the map of the path so far: the dense path up to
+    the step's end where the map file says where that is, else the robot's reported poses."""
     notes = "".join(source.notes)
     if not source.drawable:
         return notes, {}
@@ -237,8 +244,10 @@ def _maps(trace: Trace, source: _MapSource) -> tuple[str, dict[int, str]]:
     for record in trace.records:
         if record.pose is not None:
             poses.append((record.pose.x, record.pose.y))
-        if poses:
-            uri = source.uri(list(poses), f"After step {record.index}", 16)
+        so_far = source.path_after(record.index)
+        if so_far is not None or poses:
+            path = list(poses) if so_far is None else so_far
+            uri = source.uri(path, f"After step {record.index}", 16)
             per_step[record.index] = f'<img class="map-step" src="{uri}" alt="the path so far">'
     dense = source.episode_map is not None and len(source.episode_map.path) > 1
     if len(poses) < 2 and not dense:

@@ -174,7 +174,7 @@ class _Walk:
         return navigator.result()
 
 
-def _write_map(trace: Path, episode: Episode, env: Environment, path: Sequence[Vec3]) -> None:
+def _write_map(trace: Path, episode: Episode, env: Environment, walk: _Walk) -> None:
     """Beside the trace, the episode's map (``<trace stem>.map.npz``): the episode, the path
     taken, and the environment's top-down view when it has one; a view that fails leaves the
     map without it and the map says why (the run's score never depends on its map)."""
@@ -186,7 +186,8 @@ def _write_map(trace: Path, episode: Episode, env: Environment, path: Sequence[V
         except Exception as err:  # recorded in the map, which the episode page shows
             why = f"the top-down view failed: {type(err).__name__}: {err}"
             log.warning("episode %s: %s", episode.episode_id, why)
-    write_episode_map(trace.with_suffix(".map.npz"), EpisodeMap.of(episode, path, view, why))
+    episode_map = EpisodeMap.of(episode, walk.positions, view, why, walk.endpoints)
+    write_episode_map(trace.with_suffix(".map.npz"), episode_map)
 
 
 def _usage_fields(
@@ -259,7 +260,7 @@ def run_episode(
         walk = _Walk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
         result = walk.run(episode, trace)
         if trace is not None and trace.is_file():
-            _write_map(trace, episode, env, walk.positions)
+            _write_map(trace, episode, env, walk)
         base.update(_usage_fields(result.records, prices), done_reason=result.done_reason,
                     positions=_compact(walk.positions),
                     endpoints=_compact(walk.endpoints))  # fmt: skip
