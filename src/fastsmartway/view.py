@@ -198,7 +198,8 @@ class _MapSource:
                               f"{_e(self.episode_map.why_no_view)}.</p>")  # fmt: skip
         if self.scene is None and self.episode_map is None:
             self.notes.append('<p class="note">No top-down map: neither a map file (<code>'
-                              f"{_e(map_file.name)}</code>, eval writes one per traced episode) "
+                              f"{_e(map_file.name)}</code>: eval writes one for each episode that "
+                              "did not end on an error) "
                               "nor a scene beside the trace.</p>")  # fmt: skip
 
     @property
