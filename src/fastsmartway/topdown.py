@@ -232,12 +232,10 @@ def read_episode_map(path: str | os.PathLike[str]) -> EpisodeMap:
             view = TopDownView(arrays["navigable"], float(meta["lower_x"]), float(meta["lower_z"]),
                                float(meta["meters_per_pixel"]), float(meta["height"]))  # fmt: skip
         radius = meta.get("goal_radius")
-        return EpisodeMap(
-            str(meta["episode_id"]), str(meta["scene_id"]), _points("start", [arrays["start"]])[0],
-            _points("goal", [arrays["goal"]])[0], None if radius is None else float(radius),
-            _points("reference_path", arrays["reference"]), _points("path", arrays["path"]),
-            view, str(meta.get("why_no_view", "")),
-            tuple(int(i) for i in arrays.get("step_ends", ())),
+        return EpisodeMap(  # its __post_init__ checks and converts the arrays
+            str(meta["episode_id"]), str(meta["scene_id"]), arrays["start"], arrays["goal"],
+            None if radius is None else float(radius), arrays["reference"], arrays["path"],
+            view, str(meta.get("why_no_view", "")), arrays.get("step_ends", ()),
         )  # fmt: skip
     except (OSError, ValueError, KeyError, TypeError, InvalidInputError) as err:
         raise TraceError(f"{name}: not a {MAP_FORMAT} map file: {err}") from err

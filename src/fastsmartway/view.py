@@ -173,11 +173,13 @@ class _MapSource:
     path and, from habitat, the navigable area); and what the page says about them."""
 
     def __init__(self, trace_path: Path, scene_file: Path | None = None) -> None:
+        from .episode import habitat_to_world
         from .sim import Scene
         from .topdown import read_episode_map
 
         self.scene: Any = None
         self.episode_map: Any = None
+        self.world_path: list[tuple[float, float]] = []  # the map file's dense path, world X, Y
         self.notes: list[str] = []
         folder = trace_path.parent
         if scene_file is None or not scene_file.is_file():
@@ -193,6 +195,8 @@ class _MapSource:
                 self.episode_map = read_episode_map(map_file)
             except Exception as err:  # TraceError, or numpy's own on a damaged archive
                 self.notes.append(f'<p class="warn">The map file: {_e(err)}</p>')
+            else:
+                self.world_path = [habitat_to_world(p)[:2] for p in self.episode_map.path]
         if self.scene is None and self.episode_map is not None and self.episode_map.view is None:
             self.notes.append(f'<p class="note">The map shows the paths on no floor plan: '
                               f"{_e(self.episode_map.why_no_view)}.</p>")  # fmt: skip
@@ -208,24 +212,19 @@ class _MapSource:
 
     def path_after(self, step: int) -> list[tuple[float, float]] | None:
         """The dense path up to the end of ``step`` in the world plane, if the map file knows."""
-        from .episode import habitat_to_world
-
         dense = None if self.episode_map is None else self.episode_map.path_after(step)
-        return None if dense is None else [habitat_to_world(p)[:2] for p in dense]
+        return None if dense is None else self.world_path[: len(dense)]
 
-    def uri(self, poses: list[tuple[float, float]] | None, title: str, pixels_per_m: int) -> str:
-        """A map with ``poses`` (world ``(X, Y)``; None: the map file's dense path) as the
-        agent's path, as a PNG data URI (small ones without the legend)."""
+    def uri(self, poses: list[tuple[float, float]], title: str, pixels_per_m: int) -> str:
+        """A map with ``poses`` (world ``(X, Y)``) as the agent's path, as a PNG data URI (small
+        ones without the legend)."""
         import io
 
-        from .episode import habitat_to_world
         from .sim.maps import draw_episode_map, draw_map
 
         png = io.BytesIO()
         legend = pixels_per_m >= 30
         if self.scene is not None:
-            if poses is None:
-                poses = [habitat_to_world(p)[:2] for p in self.episode_map.path]
             draw_map(self.scene, png, episode=self.episode_map, agent_path=poses, title=title,
                      pixels_per_m=pixels_per_m, legend=legend)  # fmt: skip
         else:
@@ -250,11 +249,11 @@ def _maps(trace: Trace, source: _MapSource) -> tuple[str, dict[int, str]]:
             path = list(poses) if so_far is None else so_far
             uri = source.uri(path, f"After step {record.index}", 16)
             per_step[record.index] = f'<img class="map-step" src="{uri}" alt="the path so far">'
-    dense = source.episode_map is not None and len(source.episode_map.path) > 1
+    dense = len(source.world_path) > 1
     if len(poses) < 2 and not dense:
         return notes + '<p class="note">No top-down map: the robot reported no poses.</p>', per_step
     title = "The path taken (every position recorded)" if dense else "The path the robot reported"
-    uri = source.uri(None if dense else poses, title, 40)
+    uri = source.uri(source.world_path if dense else poses, title, 40)
     whole = f'<h2>Map</h2>{notes}<img class="map" src="{uri}" alt="top-down map with the path">'
     return whole, per_step
 

@@ -121,7 +121,9 @@ class _Canvas:
         if draw.textlength(heading, font=self.big) + 2.5 * self.ppm + 60 < width:  # room for it
             _scale_bar(draw, width, self.ppm, self.small)
         if self.legend:
-            _legend(draw, width, self.height - self.legend_h, self.small, self.legend)
+            _legend(
+                draw, width, self.height - self.legend_h, self.legend_h, self.small, self.legend
+            )
         self.image.save(path if hasattr(path, "write") else os.fspath(path), format="PNG")
 
 
@@ -256,10 +258,10 @@ def _legend_layout(
     return placed
 
 
-def _legend(draw: Any, width: int, top: int, face: Any, placed: Sequence[Any]) -> None:
-    """The legend's symbols along the bottom band, as laid out by :func:`_legend_layout`."""
-    rows = 1 + max((row for _, row, _ in placed), default=0)
-    draw.rectangle([0, top, width, top + 6 + rows * LEGEND_ROW], fill=(245, 245, 245))
+def _legend(draw: Any, width: int, top: int, height: int, face: Any, placed: Sequence[Any]) -> None:
+    """The legend's symbols along the bottom band (``height`` px from ``top``), as laid out by
+    :func:`_legend_layout`."""
+    draw.rectangle([0, top, width, top + height], fill=(245, 245, 245))
     for x, row, (kind, colour, text) in placed:
         y = top + 3 + row * LEGEND_ROW + LEGEND_ROW / 2
         if kind == "line":
