@@ -284,7 +284,7 @@ def test_a_map_file_reads_back_and_a_foreign_one_is_refused(tmp_path):
     with pytest.raises(TraceError, match=r"not a fastsmartway-map/1 map file.*something/9"):
         read_episode_map(tmp_path / "other.npz")
     (tmp_path / "junk.map.npz").write_bytes(b"not a zip")
-    with pytest.raises(TraceError, match=r"junk\.map\.npz"):
+    with pytest.raises(TraceError, match=r"junk\.map\.npz.*expected a numpy \.npz archive"):
         read_episode_map(tmp_path / "junk.map.npz")
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -222,6 +223,9 @@ def read_episode_map(path: str | os.PathLike[str]) -> EpisodeMap:
     """
     name = os.fspath(path)
     try:
+        with open(name, "rb") as file:  # else numpy says "pickled data" of any other file
+            if not zipfile.is_zipfile(file):
+                raise ValueError("expected a numpy .npz archive (a zip file), got other bytes")
         with np.load(name, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
         meta = json.loads(str(arrays["meta"]))
