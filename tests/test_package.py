@@ -40,6 +40,7 @@ PUBLIC = [
     "ImagePart",
     "InitialContext",
     "InitialDecision",
+    "Interruptible",
     "Intrinsics",
     "InvalidInputError",
     "MLLMConnectionError",

@@ -99,7 +99,7 @@ def test_a_trace_is_never_overwritten(tmp_path):
             "not a valid step line",
         ),
         (b'{"type": "header", "format": "fastsmartway-trace/3"}\n{"type": "result"}\n', "unknown"),
-        (b'{"type": "header", "format": "other/1"}\n', "expected a fastsmartway-trace/3 header"),
+        (b'{"type": "header", "format": "other/1"}\n', "expected a fastsmartway-trace/4 header"),
     ],
 )
 def test_read_trace_damage_is_a_trace_error_with_file_and_line(tmp_path, content, match):

@@ -146,7 +146,10 @@ def test_a_failed_tagging_beside_the_decision_is_recorded_and_the_episode_goes_o
     assert all(r.decision is not None for r in result.records)
 
 
-def test_the_last_steps_tagging_is_not_waited_for():
+def test_the_last_steps_tagging_is_waited_for_within_the_join_bound_and_never_overlapped():
+    """When the episode ends, its running tagging call is joined at most join_timeout_s; one
+    still running then is recorded (its tokens unknown) and keeps the next episode's first
+    tagging from starting beside it; once it ends, its thread is gone."""
     import threading
     import time
 
@@ -155,19 +158,47 @@ def test_the_last_steps_tagging_is_not_waited_for():
     from fastsmartway.testing import RecordingRobot, ScriptedMLLM
 
     config = AgentConfig(tagging="beside", obstacle_memory_steps=0)
-    tagger = _SlowTagger(0.0)
-    nav = Navigator(ScriptedMLLM([replies.initial(1, 1.0), replies.step("E")]), _sensor(),
-                    RecordingRobot(), tagger=tagger, config=config)  # fmt: skip
+    tagger = _OverlapTagger(0.0)
+    script = [replies.initial(1, 1.0), replies.step("E")] * 2
+    nav = Navigator(ScriptedMLLM(script), _sensor(), RecordingRobot(), tagger=tagger,
+                    config=config, join_timeout_s=0.2)  # fmt: skip
     nav.reset("Go.")
     nav.step()
-    tagger.delay_s = 2.0
+    tagger.delay_s = 1.5
     start = time.perf_counter()
     record = nav.step()  # Stop: the episode ends; its views' tags would feed nothing
-    assert time.perf_counter() - start < 1.0
+    assert time.perf_counter() - start < 0.2 + 0.5
     assert any("tagging abandoned" in n for n in record.notes)
+    assert any("fastsmartway-tagging" in n and "still running" in n for n in record.notes)
+    nav.reset("Go again.")
+    first = nav.step()  # the abandoned call still runs: this step's tagging is skipped
+    assert any("tagging skipped" in n for n in first.notes)
+    assert tagger.max_running == 1
     nav.close()
-    time.sleep(2.2)
+    time.sleep(1.6)
     assert not [t for t in threading.enumerate() if t.name.startswith("fastsmartway-tagging")]
+    assert tagger.max_running == 1
+
+
+class _OverlapTagger(_SlowTagger):
+    """A slow tagger that counts how many of its calls ever ran at once."""
+
+    def __init__(self, delay_s):
+        import threading
+
+        super().__init__(delay_s)
+        self.running = self.max_running = 0
+        self.lock = threading.Lock()
+
+    def tag(self, images):
+        with self.lock:
+            self.running += 1
+            self.max_running = max(self.max_running, self.running)
+        try:
+            return super().tag(images)
+        finally:
+            with self.lock:
+                self.running -= 1
 
 
 def test_cacheable_tokens_follow_the_1024_and_128_rule():

@@ -120,6 +120,7 @@ from .protocols import (
     Command as Command,
     Completion as Completion,
     CompletionStream as CompletionStream,
+    Interruptible as Interruptible,
     MotionResult as MotionResult,
     Move as Move,
     NoTagger as NoTagger,

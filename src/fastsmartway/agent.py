@@ -32,12 +32,14 @@ __all__ = [
     "Phase",
     "State",
     "Transition",
+    "ended",
     "initial_state",
     "merge_progress",
     "observe_objects",
     "prompt_context",
     "settled_history",
     "transition",
+    "with_history",
 ]
 
 
@@ -404,6 +406,17 @@ def settled_history(state: State, decision: Decision, config: AgentConfig) -> Up
     if config.reply_profile == "lean" and spec.profiled:
         history = merge_progress(state.history, history)
     return history
+
+
+def with_history(step: Transition, history: UpdatedHistory | None) -> Transition:
+    """``step`` with the history settled once its streamed reply has ended (early action: the
+    transition ran on the action keys, before the reply's history had arrived)."""
+    return dataclasses.replace(step, state=dataclasses.replace(step.state, history=history))
+
+
+def ended(state: State, reason: str) -> State:
+    """``state`` ended for ``reason`` by the shell (a fault, an interrupt), not by a decision."""
+    return dataclasses.replace(state, phase=Phase.DONE, done_reason=reason)
 
 
 def _after_decision(state: State, config: AgentConfig, **changes: Any) -> State:

@@ -18,6 +18,7 @@ from .phases import Decision
 from .protocols import MLLM, Completion, Usage
 from .reader import ReplyReader
 from .records import StreamTimings, sum_usage
+from .tasks import TaskScope
 
 __all__ = [
     "Answer",
@@ -64,31 +65,29 @@ class Answer:
 
 
 def complete_within(
-    mllm: MLLM, prompt: Prompt, schema: dict[str, Any] | None, deadline_s: float | None
+    mllm: MLLM,
+    prompt: Prompt,
+    schema: dict[str, Any] | None,
+    deadline_s: float | None,
+    scope: TaskScope | None = None,
 ) -> Any:
     """``mllm.complete(...)``, given up on after ``deadline_s`` seconds (None: no deadline).
 
-    A call past its deadline keeps running in its daemon thread (Python cannot
-    stop it); its answer, if it ever comes, is dropped.
+    Under a deadline the call runs as a task of ``scope`` (the episode's, which joins it when
+    the episode ends; a scope of its own when None). A call past its deadline keeps running
+    (Python cannot stop it); its answer, if it ever comes, is dropped.
     """
     if deadline_s is None:
         return mllm.complete(prompt, response_schema=schema)
-    box: dict[str, Any] = {}
-
-    def call() -> None:
-        try:
-            box["value"] = mllm.complete(prompt, response_schema=schema)
-        except BaseException as err:  # handed to the caller's thread below
-            box["error"] = err
-
-    worker = threading.Thread(target=call, name="fastsmartway-decision", daemon=True)
-    worker.start()
-    worker.join(deadline_s)
-    if worker.is_alive():
+    owner = TaskScope("a decision call") if scope is None else scope
+    task = owner.start("fastsmartway-decision", _complete, mllm, prompt, schema)
+    if not task.wait(deadline_s):
         raise DecisionTimeoutError(f"the MLLM gave no answer within {deadline_s:g} s")
-    if "error" in box:
-        raise box["error"]
-    return box["value"]
+    return task.result()
+
+
+def _complete(mllm: MLLM, prompt: Prompt, schema: dict[str, Any] | None) -> Any:
+    return mllm.complete(prompt, response_schema=schema)
 
 
 def ask(
@@ -102,11 +101,13 @@ def ask(
     deadline_s: float | None,
     clock: Clock,
     first: Completion | None = None,
+    scope: TaskScope | None = None,
 ) -> Answer:
     """Ask until a reply parses, at most ``attempts`` times, each unusable reply answered
     with a re-ask listing its problems; all within ``deadline_s`` seconds.
 
     ``first``: a whole reply already had (a streamed one), judged as the first attempt.
+    ``scope``: where a call under the deadline runs (:func:`complete_within`).
     """
     replies: list[str] = []
     problems: list[tuple[str, ...]] = []
@@ -119,7 +120,7 @@ def ask(
         remaining = None if deadline is None else max(0.0, deadline - clock())
         t = clock()
         try:  # the first attempt may be a whole reply already had
-            completion = first or complete_within(mllm, current, schema, remaining)
+            completion = first or complete_within(mllm, current, schema, remaining, scope)
             first = None
         except Exception as err:  # recorded as a failed step, never swallowed
             outcome = Failure("mllm", error_text(err), type(err).__name__)
@@ -145,9 +146,15 @@ def ask(
         finally:
             parsing += clock() - t
     return Answer(
-        _final(outcome, len(replies)), tuple(replies), tuple(problems), sum_usage(usages), model,
-        inference, parsing, notes=tuple(notes),
-    )  # fmt: skip
+        outcome=_final(outcome, len(replies)),
+        replies=tuple(replies),
+        problems=tuple(problems),
+        usage=sum_usage(usages),
+        model=model,
+        inference_s=inference,
+        parse_s=parsing,
+        notes=tuple(notes),
+    )
 
 
 def _final(outcome: Decision | Failure, attempts: int) -> Decision | Failure:
@@ -156,6 +163,12 @@ def _final(outcome: Decision | Failure, attempts: int) -> Decision | Failure:
         message = f"no usable reply after {attempts} attempts; last problems: {outcome.message}"
         return Failure("parse", message)
     return outcome
+
+
+def _close(stream: Any) -> None:
+    close = getattr(stream, "close", None)
+    if callable(close):
+        close()
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,12 +206,13 @@ def stream_reply(
     schema: dict[str, Any] | None,
     reader: ReplyReader,
     clock: Clock,
-    on_action: Callable[[Decision], None],
+    on_action: Callable[[Decision], None] | None,
     cancel: threading.Event | None = None,
     deadline_s: float | None = None,
 ) -> Streamed:
     """Stream the reply into ``reader``; call ``on_action`` once, as soon as the action keys
-    are whole and valid (``docs/latency.md``), and read the rest while it acts.
+    are whole and valid (``docs/latency.md``), and read the rest while it acts (None: read the
+    whole reply, acting on nothing).
 
     Action keys that do not make a valid decision are not acted on: the whole reply is then
     judged as usual. An exception of ``on_action`` ends the stream and is raised; ``cancel``
@@ -220,7 +234,9 @@ def stream_reply(
             if first_token is None:
                 first_token = clock() - start
             reader.feed(delta if isinstance(delta, str) else "")
-            if early is not None or early_failed or not reader.action_complete:
+            if on_action is None or early is not None or early_failed:
+                continue
+            if not reader.action_complete:
                 continue
             try:
                 decision = reader.action()
@@ -237,10 +253,11 @@ def stream_reply(
                 break
     except Exception as err:  # a stream error: typed, recorded by the caller
         error = err
-    finally:
-        close = getattr(stream, "close", None)
-        if (acting is not None or error is not None) and callable(close):
-            close()
+    except BaseException:  # an interrupt: the connection is closed on the way out
+        _close(stream)
+        raise
+    if acting is not None or error is not None:
+        _close(stream)
     if acting is not None:
         raise acting
     ended = clock() - start

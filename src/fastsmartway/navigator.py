@@ -4,117 +4,54 @@ Robot stacks call :meth:`Navigator.step` from their own loop (one decision a
 call); :meth:`Navigator.run` loops until the episode ends. Every step yields a
 :class:`~fastsmartway.StepRecord`; nothing the MLLM, the parser or the tagger
 raises escapes ``step()`` unrecorded.
+
+This module is the synchronous loop and its record. The early action (streaming, settling, the
+look-ahead) is :mod:`fastsmartway.early`, the sensor call and the tagger's are
+:mod:`fastsmartway.perception`; each episode's background work runs in one
+:class:`~fastsmartway.tasks.TaskScope`, and every robot or sensor call goes through one
+:class:`~fastsmartway.hardware.Hardware`, which halts the robot on every exit
+(``docs/navigator.md``, "Background work").
 """
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
-import dataclasses
 import hashlib
 import os
 import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from . import _checks, agent
 from ._version import __version__
-from .agent import AgentConfig, Failure, Phase, State, Transition
-from .asking import Answer, Streamed, ask, error_text, stream_reply
-from .camera import View, wrap_deg
+from .acting import Acted, Decided, act
+from .agent import AgentConfig, Failure, State
+from .asking import Answer, ask, error_text
 from .chat import Prompt
-from .clearance import ObstacleScan, merge_scans, obstacles_of, remember_obstacles
-from .decisions import UpdatedHistory
-from .describe import (
-    SpatialDescription,
-    frontal_description,
-    panorama_description,
-    scan_views,
-)
-from .errors import DecisionParseError, FastSmartWayError, InvalidInputError, NavigationError
+from .clearance import ObstacleScan, merge_scans, remember_obstacles
+from .early import EarlyAction, LookAhead
+from .errors import FastSmartWayError, InvalidInputError, NavigationError
+from .hardware import Hardware
 from .images import encode_jpeg
-from .phases import PHASES, Decision, PhaseSpec, ReplyRules, spec_of
-from .protocols import (
-    MLLM,
-    MotionResult,
-    Move,
-    NoTagger,
-    Pose,
-    PoseReporter,
-    Robot,
-    Sensor,
-    Stop,
-    StreamingMLLM,
-    Tagger,
-    Usage,
-)
-from .reader import ReplyReader
-from .records import EpisodeResult, ImageRef, StageTimings, StepRecord, TraceWriter
+from .perception import PerceptionError, Seen, Tagged, Tagging, perceive
+from .phases import PHASES, PhaseSpec
+from .protocols import MLLM, MotionResult, NoTagger, Robot, Sensor, StreamingMLLM, Tagger
+from .records import EpisodeResult, ImageRef, StageTimings, StepRecord, TraceWriter, sum_usage
 from .render import Observation, PromptLibrary
+from .tasks import Task, TaskScope
 
 __all__ = ["Navigator"]
 
 
-def _executed(executed: Decision, final: Decision, notes: list[str]) -> Decision:
-    """The decision to record for an early-acted step: the whole reply's, unless its action
-    differs from the one executed, which is then recorded (with the whole reply's history)
-    and the difference noted; never a decision that was not executed as if it were."""
-    spec = spec_of(final)
-    # what moved the robot; the free text (Thought, Prediction) is the whole reply's, which the
-    # client has redacted
-    keys = [k for k in spec.action_keys(ReplyRules(1000)) if k not in ("Thought", "Prediction")]
-    was, now = executed.to_json_dict(), final.to_json_dict()
-    changed = [k for k in keys if k in was and was.get(k) != now.get(k)]
-    if not changed:
-        return final
-    notes.append(
-        "executed the action keys as they first arrived, but the whole reply differs in "
-        + ", ".join(f"{k} ({was.get(k)!r} executed, {now.get(k)!r} in the reply)" for k in changed)
-        + ": the record keeps the executed action"
-    )
-    return spec.restore({**now, **{k: was[k] for k in changed}})
-
-
-def _same_yaw(a: float, b: float) -> bool:
-    return abs(wrap_deg(a - b)) < 1e-6
-
-
 class _EpisodeEndedError(Exception):
-    """Internal: a sensor, prompt or robot failure that ends the episode; ``seconds`` holds the
-    stage timings measured before it."""
+    """Internal: a prompt or robot failure that ends the episode; ``seconds`` holds the stage
+    timings measured before it."""
 
     def __init__(self, reason: str, error_type: str | None = None, **seconds: float) -> None:
         super().__init__(reason)
         self.error_type = error_type
         self.seconds = seconds
-
-
-@dataclass(frozen=True, slots=True)
-class _Seen:
-    """One observation: the views, their description and obstacle scan, the tags, and notes."""
-
-    views: list[View]
-    description: SpatialDescription
-    obstacles: ObstacleScan
-    tags: list[list[str]]
-    notes: tuple[str, ...]
-    seconds: dict[str, float]
-    tagging_calls: int = 0
-    tagging_usage: Usage | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class _Tagged:
-    """What the tagger gave for one step's images."""
-
-    tags: list[list[str]]
-    notes: tuple[str, ...]
-    calls: int
-    usage: Usage | None
-    seconds: float
 
 
 def _check_injected(**parts: tuple[Any, str]) -> None:
@@ -126,36 +63,8 @@ def _check_injected(**parts: tuple[Any, str]) -> None:
             )
 
 
-def _one_thread(name: str) -> concurrent.futures.ThreadPoolExecutor:
-    """A single worker thread (the tagger's beside the decision, the perception's ahead)."""
-    return concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix=name)
-
-
-def _images_of(views: Sequence[View]) -> list[Any]:
-    return [view.rgb for view in views]
-
-
-@dataclass(frozen=True, slots=True)
-class _Acted:
-    """What executing a command gave: the robot's report and pose, notes, seconds; ``error``
-    when the robot failed (the episode then ends)."""
-
-    motion: MotionResult | None = None
-    pose: Pose | None = None
-    notes: tuple[str, ...] = ()
-    actuation_s: float = 0.0
-    error: str | None = None
-    error_type: str | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class _Decided:
-    """A decision's whole effect: the answer, the transition, what the robot did."""
-
-    answer: Answer
-    step: Transition
-    acted: _Acted
-    notes: tuple[str, ...] = ()
+def _timeout(name: str, value: float | None) -> float | None:
+    return None if value is None else _checks.non_negative(name, value, "seconds")
 
 
 class Navigator:
@@ -168,7 +77,8 @@ class Navigator:
     Args:
         mllm: the multimodal model (:class:`~fastsmartway.MLLM`).
         sensor: returns views at requested yaws (:class:`~fastsmartway.Sensor`).
-        robot: executes moves and stops (:class:`~fastsmartway.Robot`).
+        robot: executes moves and stops (:class:`~fastsmartway.Robot`; one whose ``execute()``
+            blocks while moving should be :class:`~fastsmartway.Interruptible`).
         tagger: object names per image; :class:`~fastsmartway.NoTagger` by default.
         config: the agent's settings.
         clock: seconds, monotonic; ``time.perf_counter`` by default (tests
@@ -186,6 +96,12 @@ class Navigator:
             ``OpenAIChat(..., stream=True)``), stream the reply and start the
             motion as soon as its action keys are whole (``docs/latency.md``);
             False always waits for the whole reply.
+        tagging_timeout_s: the longest wait for a step's tags (None: ``decision_timeout_s``,
+            and no limit when that is None too); past it the step goes on without tags.
+        halt_timeout_s: on every exit of an episode, how long the navigator waits for the robot
+            call in progress to return after asking it to stop, before it sends Stop anyway.
+        join_timeout_s: at the end of an episode, how long it waits for its background tasks
+            (a tagging call, a look-ahead) to end; one still running is recorded.
     """
 
     def __init__(
@@ -201,12 +117,14 @@ class Navigator:
         decision_timeout_s: float | None = None,
         early_action: bool = True,
         keep_images: bool = False,
+        *,
+        tagging_timeout_s: float | None = None,
+        halt_timeout_s: float = 2.0,
+        join_timeout_s: float = 1.0,
     ) -> None:
         _check_injected(mllm=(mllm, "complete"), sensor=(sensor, "observe"),
                         robot=(robot, "execute"))  # fmt: skip
-        self.mllm = mllm
-        self.sensor = sensor
-        self.robot = robot
+        self.mllm, self.sensor, self.robot = mllm, sensor, robot
         self.tagger: Tagger = NoTagger() if tagger is None else tagger
         if not callable(getattr(self.tagger, "tag", None)):
             raise InvalidInputError(
@@ -219,11 +137,13 @@ class Navigator:
         self.library = PromptLibrary() if library is None else library
         self.trace_dir = None if trace_dir is None else os.fspath(trace_dir)
         self.keep_images = bool(keep_images)
-        if decision_timeout_s is not None:
-            decision_timeout_s = _checks.non_negative(
-                "decision_timeout_s", decision_timeout_s, "seconds"
-            )
-        self.decision_timeout_s = decision_timeout_s
+        self.decision_timeout_s = _timeout("decision_timeout_s", decision_timeout_s)
+        tagging_timeout_s = _timeout("tagging_timeout_s", tagging_timeout_s)
+        self.tagging_timeout_s = (
+            self.decision_timeout_s if tagging_timeout_s is None else tagging_timeout_s
+        )
+        self.halt_timeout_s = _checks.non_negative("halt_timeout_s", halt_timeout_s, "seconds")
+        self.join_timeout_s = _checks.non_negative("join_timeout_s", join_timeout_s, "seconds")
         self.early_action = _checks.boolean("early_action", early_action)
         # an MLLM streams when it has stream() and does not say otherwise (OpenAIChat streams
         # when made with stream=True)
@@ -232,16 +152,20 @@ class Navigator:
             and isinstance(mllm, StreamingMLLM)
             and getattr(mllm, "streaming", True) is not False
         )
+        self._hardware = Hardware(robot, sensor, halt_join_s=self.halt_timeout_s)
+        self._tagging = Tagging(self.tagger, clock, self.tagging_timeout_s)
+        self._look_ahead = LookAhead(self._hardware, self.config, clock)
+        self._early = EarlyAction(mllm, self._hardware, self.config, clock, self._look_ahead,
+                                  self.decision_timeout_s)  # fmt: skip
         self._instruction: str | None = None
         self._state: State = agent.initial_state()
         self._records: list[StepRecord] = []
         self._trace: TraceWriter | None = None
         self._episodes = 0
         self._busy = threading.Lock()
-        self._tagging: concurrent.futures.ThreadPoolExecutor | None = None
-        self._looking: concurrent.futures.ThreadPoolExecutor | None = None
-        self._ahead: tuple[tuple[float, ...], concurrent.futures.Future[_Seen]] | None = None
-        self._pending_tags: concurrent.futures.Future[_Tagged] | None = None
+        self._scope: TaskScope | None = None  # the current episode's background work
+        self._pending_tags: Task[Tagged] | Tagged | None = None
+        self._tags_started = 0.0
         self._memory: list[ObstacleScan] = []
 
     # -- episode control -----------------------------------------------------------
@@ -266,6 +190,7 @@ class Navigator:
 
     def reset(self, instruction: str, *, trace_path: str | os.PathLike[str] | None = None) -> None:
         """Start a new episode for ``instruction``; the next ``step()`` is the initial panorama.
+        An unfinished episode is ended first (its background work joined, the robot stopped).
 
         Raises:
             InvalidInputError: the instruction is empty or not text.
@@ -285,13 +210,16 @@ class Navigator:
             self._busy.release()
 
     def _reset(self, instruction: str, trace_path: str | os.PathLike[str] | None) -> None:
+        if self._scope is not None:  # an episode left unfinished
+            self._close_episode([])
         self._close_trace()
-        self._drop_look_ahead()
         self._instruction = instruction
         self._state = agent.initial_state()
         self._records = []
         self._memory = []
         self._episodes += 1
+        self._scope = TaskScope(f"episode {self._episodes}")
+        self._hardware.open()
         if trace_path is None and self.trace_dir is not None:
             unique = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
             trace_path = os.path.join(self.trace_dir, f"episode-{self._episodes}-{unique}.jsonl")
@@ -312,21 +240,33 @@ class Navigator:
     ) -> EpisodeResult:
         """Reset, then step until the episode ends; returns the episode's result.
 
-        On any exception or interrupt (``KeyboardInterrupt`` included) the robot
-        is sent a Stop on the way out (best effort) and the trace is closed
-        (still readable); the exception then propagates.
+        On any exception or interrupt (``KeyboardInterrupt`` included), wherever it lands,
+        the motion in progress is asked to stop and has returned (or a bounded wait expired,
+        recorded) before the robot is sent Stop, the last command it receives; the episode's
+        background threads are joined and the trace is closed (still readable); the
+        exception then propagates.
         """
         self.reset(instruction, trace_path=trace_path)
         try:
             while not self.done:
                 self.step()
-        except BaseException:
-            # best effort: the exception on its way out is what the caller must see
-            with contextlib.suppress(BaseException):
-                self.robot.execute(Stop())
-            self._close_trace()
+        except BaseException as err:
+            self.abort(f"interrupted ({type(err).__name__})")
             raise
         return self.result()
+
+    def abort(self, reason: str = "aborted") -> None:
+        """End the current episode now, from the thread that steps it (``step()`` is not
+        running): the robot halted and sent Stop, the background work joined, the trace
+        closed. Does nothing when no episode is open."""
+        if self._scope is None:
+            return
+        if not self._state.done:
+            self._state = agent.ended(self._state, reason)
+        try:
+            self._close_episode([])
+        finally:
+            self._close_trace()
 
     def result(self) -> EpisodeResult:
         """The episode so far (complete once ``done``)."""
@@ -337,19 +277,13 @@ class Navigator:
         )
 
     def close(self) -> None:
-        """Close the current trace file, if any (an unfinished episode's trace stays readable),
-        and end the worker threads (an unfinished tagging is not waited for)."""
-        self._close_trace()
-        self._end_threads()
-
-    def _end_threads(self) -> None:
-        """No worker outlives the episode: what is queued is cancelled, a running call (a
-        tagger's request) finishes on its own and its thread then ends; none is waited for."""
-        self._drop_look_ahead()
-        for pool in (self._tagging, self._looking):
-            if pool is not None:
-                pool.shutdown(wait=False, cancel_futures=True)
-        self._tagging = self._looking = None
+        """End an unfinished episode (the robot halted and stopped, its background work
+        joined) and close its trace, if any (an unfinished episode's trace stays readable)."""
+        try:
+            if self._scope is not None:
+                self._close_episode([])
+        finally:
+            self._close_trace()
 
     def __enter__(self) -> Navigator:
         return self
@@ -362,6 +296,32 @@ class Navigator:
             self._trace.close()
             self._trace = None
 
+    def _close_episode(self, notes: list[str]) -> Tagged | None:
+        """Every exit of an episode: nothing new starts, the robot is halted (the call in
+        progress asked to stop and waited for) and sent Stop last, the episode's threads are
+        joined within ``join_timeout_s``. Returns what tagging calls left to count. Safe to
+        call again when an interrupt cut it short."""
+        scope = self._scope
+        if scope is None:
+            return None
+        scope.cancel()
+        self._look_ahead.drop()
+        pending, self._pending_tags = self._pending_tags, None
+        if isinstance(pending, Task):
+            self._tagging.abandon(pending, len(self._records))
+            notes.append("tagging abandoned: the episode ended before its tags were needed")
+        try:
+            self._hardware.halt(notes)
+        finally:
+            stragglers = scope.close(self.join_timeout_s)
+            self._scope = None
+        if stragglers:
+            notes.append(
+                f"still running {self.join_timeout_s:g} s after the episode ended (left to end "
+                f"on their own; nothing they return is used): {', '.join(stragglers)}"
+            )
+        return self._tagging.late(ending=True)
+
     # -- one step ------------------------------------------------------------------
 
     def step(self) -> StepRecord:
@@ -370,8 +330,9 @@ class Navigator:
 
         Every failure of a component (an exception of the sensor, tagger, MLLM,
         parser or robot, a reply of the wrong type) is recorded in the step's
-        record; none escapes. Interrupts (``KeyboardInterrupt``) propagate after
-        the step's record is written.
+        record; none escapes. Interrupts (``KeyboardInterrupt``) end the episode (the robot
+        halted and stopped, the background work joined) and propagate after the step's
+        record is written.
 
         Raises:
             NavigationError: before ``reset()``, after the episode ended, or
@@ -388,7 +349,7 @@ class Navigator:
             self._busy.release()
 
     def _step(self) -> StepRecord:
-        if self._instruction is None:
+        if self._instruction is None or (self._scope is None and not self._state.done):
             raise NavigationError("step() before reset(): call reset(instruction) first")
         if self._state.done:
             raise NavigationError(
@@ -400,23 +361,23 @@ class Navigator:
         start = self.clock()
         seconds: dict[str, float] = {}
         notes: list[str] = []
-        seen: _Seen | None = None
+        late = self._tagging.late(ending=False)
+        seen: Seen | None = None
         prompt: Prompt | None = None
-        decided: _Decided | None = None
+        decided: Decided | None = None
         interrupt: BaseException | None = None
         ended_by: str | None = None  # the class of the exception that ended the episode
         try:
             seen = self._look(yaws, spec.panorama, notes)
             seconds.update(seen.seconds)
-            notes.extend(seen.notes)
             # the prompt's observed objects are those of the steps before this one (the
             # paper's "contextual information from the previous step"); this step's tags are
             # shown with its images (inline) and join the observed objects for the next step
             prompt, seconds["prompt"] = self._render(state, seen)
             decided = self._decide(prompt, spec, state, seen)
             notes.extend(decided.notes)
-            if self._pending_tags is not None:
-                seen = self._collect_tags(seen, decided.step.state.done, notes)
+            if self._pending_tags is not None and not decided.step.state.done:
+                seen = self._collect_tags(seen, notes)
                 seconds["tagging"] = seen.seconds.get("tagging", 0.0)
             self._state = agent.observe_objects(
                 decided.step.state, seen.tags, self.config.max_observed_objects
@@ -424,173 +385,75 @@ class Navigator:
             self._remember(seen.obstacles, decided.acted.motion)
             if decided.acted.error is not None:
                 raise _EpisodeEndedError(decided.acted.error, decided.acted.error_type)
-        except _EpisodeEndedError as end:
+        except (_EpisodeEndedError, PerceptionError) as end:
             seconds.update(end.seconds)
             ended_by = end.error_type
-            self._end(notes, str(end), stop=True)
+            self._end(notes, str(end))
         except (KeyboardInterrupt, SystemExit) as err:
             interrupt, ended_by = err, type(err).__name__
-            self._end(notes, f"interrupted ({type(err).__name__})", stop=False)
+            self._end(notes, f"interrupted ({type(err).__name__})")
         except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
             ended_by = type(err).__name__
-            self._end(notes, f"internal error: {error_text(err)}", stop=True)
-        self._abandon_tags(notes)  # the episode ended before its tags were collected
-        record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by)
+            self._end(notes, f"internal error: {error_text(err)}")
+        extra = [late] if late is not None else []
         if self._state.done:
-            self._end_threads()
+            left = self._close_episode(notes)
+            extra += [left] if left is not None else []
+        for tagged in extra:
+            notes.extend(tagged.notes)
+        record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by,
+                              extra)  # fmt: skip
         self._keep(record)
         if interrupt is not None:
             raise interrupt
         return record
 
+    def _end(self, notes: list[str], reason: str) -> None:
+        notes.append(reason)
+        self._state = agent.ended(self._state, reason)
+
     # -- perceive and render -------------------------------------------------------
 
-    def _perceive(self, yaws: Sequence[float], panorama: bool, *, tag: bool = True) -> _Seen:
-        """Views at ``yaws``, described, scanned for obstacles and tagged.
-
-        Raises:
-            _EpisodeEndedError: the sensor failed or its views are unusable.
-        """
-        t = self.clock()
-        try:
-            views = list(self.sensor.observe(list(yaws)))
-        except Exception as err:  # a sensor failure ends the episode, recorded
-            reason = f"sensor error: {error_text(err)}"
-            raise _EpisodeEndedError(
-                reason, type(err).__name__, perception=self.clock() - t
-            ) from err
-        perception = self.clock() - t
-        if len(views) != len(yaws) or not all(
-            isinstance(v, View) and _same_yaw(v.yaw_deg, y)
-            for v, y in zip(views, yaws, strict=False)
-        ):
-            got = [getattr(v, "yaw_deg", type(v).__name__) for v in views]
-            raise _EpisodeEndedError(
-                f"sensor error: asked for views at yaws {list(yaws)}, got {got}",
-                "InvalidInputError",
-                perception=perception,
-            )
-        t = self.clock()
-        try:
-            # one scan of every column of every view serves the sentences and the safety
-            # clamp (docs/safety.md)
-            scan = scan_views(views, self.config.describer)
-            describe = panorama_description if panorama else frontal_description
-            description, obstacles = describe(scan), obstacles_of(scan)
-        except InvalidInputError as err:
-            raise _EpisodeEndedError(
-                f"sensor error: unusable views: {err}",
-                type(err).__name__,
-                perception=perception,
-                describe=self.clock() - t,
-            ) from err
-        seconds = {"perception": perception, "describe": self.clock() - t}
-        missing = [i for i, view in enumerate(views) if view.rgb is None]
-        if missing:
-            raise _EpisodeEndedError(
-                f"sensor error: views {missing} have no RGB image for the prompt",
-                "InvalidInputError",
-                **seconds,
-            )
-        if not tag:
-            return _Seen(views, description, obstacles, [[] for _ in views], (), seconds)
-        tagged = self._run_tagger(_images_of(views))
-        seconds["tagging"] = tagged.seconds
-        return _Seen(views, description, obstacles, tagged.tags, tagged.notes, seconds,
-                     tagged.calls, tagged.usage)  # fmt: skip
-
-    def _look(self, yaws: Sequence[float], panorama: bool, notes: list[str]) -> _Seen:
+    def _look(self, yaws: Sequence[float], panorama: bool, notes: list[str]) -> Seen:
         """This step's views: the perception started ahead (during the previous reply's
-        stream) or now; with tags beside the decision, the tagger is started on them."""
-        ahead = self._take_look_ahead(yaws, panorama)
+        stream) or now; tagged now, or with the tagger started beside the decision."""
+        assert self._scope is not None
+        wanted = tuple(float(y) for y in yaws)
+        ahead = self._look_ahead.take(wanted, panorama)
         if ahead is not None:  # started while the previous reply was streaming
-            seen = ahead.result()
+            try:
+                seen = ahead.result()
+            except PerceptionError:
+                notes.append("the perception started ahead failed (during the previous stream)")
+                raise
             notes.append("perception started as the previous motion ended, during its stream")
         else:
-            seen = self._perceive(yaws, panorama, tag=not self._tags_beside)
+            seen = perceive(self._hardware, wanted, panorama, self.config.describer, self.clock)
+        index = len(self._records)
         if self._tags_beside:  # the tagger works while the model decides (docs/latency.md)
-            self._tagging = self._tagging or _one_thread("fastsmartway-tagging")
-            self._pending_tags = self._tagging.submit(self._run_tagger, _images_of(seen.views))
-        return seen
+            self._tags_started = self.clock()
+            self._pending_tags = self._tagging.start(self._scope, seen.images, index)
+            return seen
+        tagged = self._tagging.tag(self._scope, seen.images, index)
+        notes.extend(tagged.notes)
+        return seen.with_tags(tagged)
 
     @property
     def _tags_beside(self) -> bool:
-        return self.config.tagging == "beside" and not isinstance(self.tagger, NoTagger)
+        return self.config.tagging == "beside" and self._tagging.active
 
-    def _run_tagger(self, images: list[Any]) -> _Tagged:
-        """The images' tags, with notes, the tagger's calls (0 for NoTagger), its usage (a
-        tagger that asks a model says it in ``last_usage``) and its seconds. Never raises: a
-        failure is the recorded fallback of no tags."""
-        t = self.clock()
-        calls = 0 if isinstance(self.tagger, NoTagger) else 1
-        try:
-            tags = self.tagger.tag(images)
-            usage = getattr(self.tagger, "last_usage", None)
-            usage = usage if isinstance(usage, Usage) else None
-            if len(tags) != len(images) or not all(
-                isinstance(names, (list, tuple)) and all(isinstance(n, str) for n in names)
-                for names in tags
-            ):
-                raise InvalidInputError(
-                    f"tagger: expected {len(images)} lists of names, got {tags!r:.120}"
-                )
-            kept = [list(names) for names in tags]
-            return _Tagged(kept, (), calls, usage, self.clock() - t)
-        except Exception as err:  # recorded fallback: the step goes on without tags
-            note = f"tagging failed, continuing without object tags: {error_text(err)}"
-            return _Tagged([[] for _ in images], (note,), calls, None, self.clock() - t)
-
-    def _look_ahead(self, step: Transition) -> None:
-        """The early motion has ended and the reply is still streaming: start the next
-        frontal step's perception now, when the next step is one (docs/latency.md)."""
-        if not self.config.look_ahead or step.state.phase is not Phase.STEP:
-            return
-        self._looking = self._looking or _one_thread("fastsmartway-perception")
-        yaws = tuple(float(y) for y in self.config.frontal_yaws_deg)
-        look = self._looking.submit(self._perceive, yaws, False, tag=not self._tags_beside)
-        self._ahead = (yaws, look)
-
-    def _take_look_ahead(
-        self, yaws: Sequence[float], panorama: bool
-    ) -> concurrent.futures.Future[_Seen] | None:
-        """The perception started ahead for this step, or None (none, or for other views)."""
-        ahead, self._ahead = self._ahead, None
-        if ahead is None:
-            return None
-        if panorama or tuple(float(y) for y in yaws) != ahead[0]:
-            ahead[1].cancel()
-            return None
-        return ahead[1]
-
-    def _drop_look_ahead(self) -> None:
-        ahead, self._ahead = self._ahead, None
-        if ahead is not None:
-            ahead[1].cancel()
-
-    def _collect_tags(self, seen: _Seen, done: bool, notes: list[str]) -> _Seen:
-        """The step's tags from the concurrent tagger, once the decision is in. At the
-        episode's end they are not waited for (nothing would read them)."""
-        pending = self._pending_tags
-        assert pending is not None
-        if done and not pending.done():
-            self._abandon_tags(notes)
-            return seen
-        self._pending_tags = None
-        tagged = pending.result()
-        notes.extend(tagged.notes)
-        return dataclasses.replace(
-            seen, tags=tagged.tags, tagging_calls=tagged.calls, tagging_usage=tagged.usage,
-            seconds={**seen.seconds, "tagging": tagged.seconds},
-        )  # fmt: skip
-
-    def _abandon_tags(self, notes: list[str]) -> None:
-        """A tagging beside the decision that nothing will read: not waited for, noted."""
+    def _collect_tags(self, seen: Seen, notes: list[str]) -> Seen:
+        """The step's tags from the tagger beside the decision, once the decision is in (at
+        most until the tagging deadline)."""
         pending, self._pending_tags = self._pending_tags, None
-        if pending is not None:
-            pending.cancel()
-            notes.append("tagging abandoned: the episode ended before its tags were needed")
+        assert pending is not None
+        tagged = self._tagging.wait(
+            pending, self._tags_started, len(seen.views), len(self._records)
+        )
+        notes.extend(tagged.notes)
+        return seen.with_tags(tagged)
 
-    def _render(self, state: State, seen: _Seen) -> tuple[Prompt, float]:
+    def _render(self, state: State, seen: Seen) -> tuple[Prompt, float]:
         t = self.clock()
         try:
             observation = Observation.from_views(seen.views, seen.description, seen.tags)
@@ -603,195 +466,50 @@ class Navigator:
 
     # -- ask, transition, act ------------------------------------------------------
 
-    def _decide(self, prompt: Prompt, spec: PhaseSpec, state: State, seen: _Seen) -> _Decided:
+    def _decide(self, prompt: Prompt, spec: PhaseSpec, state: State, seen: Seen) -> Decided:
         """Ask (streamed with early action when the MLLM streams), transition and act."""
+        assert self._scope is not None
         rules = self.config.reply_rules(spec.phase, len(seen.views))
         schema = spec.schema(rules) if self.config.structured_output else None
         # the clamp sees the current views and the obstacles of the last few observations
         clamp_scan = merge_scans(seen.obstacles, *self._memory)
         first = None
-        streamed: Streamed | None = None
+        streamed = None
         if self._streams:
-            decided, streamed = self._stream(prompt, spec, rules, schema, state, seen, clamp_scan)
+            decided, streamed = self._early.decide(
+                self._scope, prompt, spec, rules, schema, state, seen, clamp_scan
+            )
             if decided is not None:
                 return decided
             if streamed.error is not None:  # failed before the action was known: no motion
+                error = streamed.error
                 failed = Answer(
-                    Failure("mllm", error_text(streamed.error), type(streamed.error).__name__),
-                    (streamed.text,) if streamed.text else (),
+                    outcome=Failure("mllm", error_text(error), type(error).__name__),
+                    replies=(streamed.text,) if streamed.text else (),
                     inference_s=streamed.inference_s,
                     stream=streamed.timings,
                 )
-                return self._apply(failed, state, seen.description, clamp_scan)
-            first = streamed.completion  # whole, but its action keys were not valid
+                return self._apply(failed, state, seen, clamp_scan)
+            first = streamed.completion  # whole, but not acted on early
         answer = ask(
             self.mllm, prompt, schema, lambda text: spec.parse(text, rules),
             self.library.render_reask, attempts=self.config.max_parse_retries + 1,
-            deadline_s=self.decision_timeout_s, clock=self.clock, first=first,
+            deadline_s=self.decision_timeout_s, clock=self.clock, first=first, scope=self._scope,
         )  # fmt: skip
         if streamed is not None:
-            answer = dataclasses.replace(
-                answer,
-                inference_s=answer.inference_s + streamed.inference_s,
-                stream=streamed.timings,
-            )
-        return self._apply(answer, state, seen.description, clamp_scan)
+            answer = Answer(
+                outcome=answer.outcome, replies=answer.replies, problems=answer.problems,
+                usage=answer.usage, model=answer.model,
+                inference_s=answer.inference_s + streamed.inference_s, parse_s=answer.parse_s,
+                stream=streamed.timings, notes=answer.notes,
+            )  # fmt: skip
+        return self._apply(answer, state, seen, clamp_scan)
 
-    def _apply(
-        self, answer: Answer, state: State, description: SpatialDescription, scan: ObstacleScan
-    ) -> _Decided:
+    def _apply(self, answer: Answer, state: State, seen: Seen, scan: ObstacleScan) -> Decided:
         assert answer.outcome is not None
-        step = agent.transition(state, description, answer.outcome, self.config, scan)
-        acted = self._act(step.command)
-        return _Decided(answer, step, acted, answer.notes + step.notes + acted.notes)
-
-    def _stream(
-        self,
-        prompt: Prompt,
-        spec: PhaseSpec,
-        rules: ReplyRules,
-        schema: dict[str, Any] | None,
-        state: State,
-        seen: _Seen,
-        clamp_scan: ObstacleScan,
-    ) -> tuple[_Decided | None, Streamed]:
-        """Stream the reply and start the motion as soon as its action keys are whole and
-        valid, finishing the stream while the robot moves (``docs/latency.md``). Returns the
-        decided step when the motion started early, else None and what the stream gave."""
-        reader = ReplyReader(
-            spec.phase, options=rules.options, fpbr=rules.fpbr,
-            disambiguation=rules.disambiguation, n_images=rules.n_images, lean=rules.lean,
-        )  # fmt: skip
-        motion: concurrent.futures.Future[_Acted] = concurrent.futures.Future()
-        early: list[tuple[Decision, Transition]] = []
-        failed = threading.Event()  # a fault of the early motion ends the stream at once
-
-        def on_action(decision: Decision) -> None:
-            step = agent.transition(state, seen.description, decision, self.config, clamp_scan)
-            early.append((decision, step))
-            threading.Thread(
-                target=self._act_into, args=(step.command, motion, failed, step),
-                name="fastsmartway-motion", daemon=True,
-            ).start()  # fmt: skip
-
-        streamed = stream_reply(self.mllm, prompt, None if schema is None else schema, reader,
-                                self.clock, on_action, failed, self.decision_timeout_s)  # fmt: skip
-        if not early:
-            return None, streamed
-        decision, step = early[0]
-        return self._settle(decision, step, motion.result(), streamed, reader, state), streamed
-
-    def _settle(
-        self,
-        executed: Decision,
-        step: Transition,
-        acted: _Acted,
-        streamed: Streamed,
-        reader: ReplyReader,
-        state: State,
-    ) -> _Decided:
-        """The early-acted step once the reply has ended: the whole reply's history carried, or
-        the previous history when the remainder is unusable (the motion stands). The record
-        keeps the action that was executed; when the whole reply says otherwise (a draft
-        object before the final one), a note says so."""
-        notes = [*step.notes, *acted.notes]
-        if streamed.completion is not None:
-            notes = [*streamed.completion.notes, *notes]
-        problems: tuple[tuple[str, ...], ...] = ()
-        outcome: Decision | None = None
-        history: UpdatedHistory | None
-        try:
-            if streamed.error is not None:
-                raise streamed.error
-            whole = streamed.completion  # redacted by the client; the raw text when none
-            final = (
-                reader.finish() if whole is None else reader.spec.parse(whole.text, reader.rules)
-            )
-            history = agent.settled_history(state, final, self.config)
-            outcome = _executed(executed, final, notes)
-        except Exception as err:
-            problem = (
-                tuple(err.problems) if isinstance(err, DecisionParseError) else (error_text(err),)
-            )
-            problems = (problem,)
-            notes.append(
-                "acted on the reply's action keys, but its remainder is unusable "
-                f"({'; '.join(problem)[:300]}): the motion stands, the history carries over unchanged"
-            )
-            history = state.history
-        completion = streamed.completion
-        answer = Answer(
-            # the client's whole reply is redacted (a server echoing the key); the raw text only
-            # when the stream failed before it was whole
-            outcome, (streamed.text if completion is None else completion.text,), problems,
-            None if completion is None else completion.usage,
-            None if completion is None else completion.model or None,
-            streamed.inference_s, 0.0, streamed.timings,
-            () if completion is None else completion.notes,
-        )  # fmt: skip
-        settled = dataclasses.replace(step.state, history=history)
-        return _Decided(answer, dataclasses.replace(step, state=settled), acted, tuple(notes))
-
-    def _act_into(
-        self,
-        command: Any,
-        future: concurrent.futures.Future[_Acted],
-        failed: threading.Event,
-        step: Transition | None = None,
-    ) -> None:
-        try:
-            acted = self._act(command)
-            if acted.error is None and step is not None:
-                self._look_ahead(step)  # before the step's thread learns the motion ended
-        except BaseException as err:  # handed to the step's thread, which records it
-            failed.set()
-            future.set_exception(err)
-            return
-        if acted.error is not None:
-            failed.set()  # the robot failed: the stream is abandoned at once
-        future.set_result(acted)
-
-    def _act(self, command: Move | Stop | None) -> _Acted:
-        """Execute ``command``; a robot failure is returned as ``error`` (the episode ends)."""
-        if command is None:
-            return _Acted()
-        t = self.clock()
-        try:
-            result = self.robot.execute(command)
-        except Exception as err:  # a robot failure ends the episode, recorded
-            return _Acted(
-                actuation_s=self.clock() - t,
-                error=f"robot error: {error_text(err)}",
-                error_type=type(err).__name__,
-            )
-        actuation = self.clock() - t
-        if not isinstance(result, MotionResult):
-            return _Acted(
-                actuation_s=actuation,
-                error=f"robot error: execute() returned {type(result).__name__}, not a MotionResult",
-                error_type="TypeError",
-            )
-        notes = []
-        if result.collided:
-            notes.append("the robot reported a collision")
-        if result.guard_stopped:
-            notes.append("the motion guard stopped the robot early")
-        short = isinstance(command, Move) and result.moved_m + 1e-6 < command.forward_m
-        if short and not result.collided:
-            assert isinstance(command, Move)
-            notes.append(
-                f"the robot moved {result.moved_m:.2f} m of the {command.forward_m:.2f} m asked"
-            )
-        pose = None
-        if isinstance(self.robot, PoseReporter):
-            try:
-                pose = self.robot.pose()
-                if not isinstance(pose, Pose):
-                    raise InvalidInputError(f"pose(): expected a Pose, got {type(pose).__name__}")
-            except Exception as err:  # the pose is optional; its failure is noted
-                pose = None
-                notes.append(f"pose unavailable: {error_text(err)}")
-        return _Acted(result, pose, tuple(notes), actuation)
+        step = agent.transition(state, seen.description, answer.outcome, self.config, scan)
+        acted = act(self._hardware, step.command, self.clock)
+        return Decided(answer, step, acted, answer.notes + step.notes + acted.notes)
 
     # -- record --------------------------------------------------------------------
 
@@ -799,23 +517,27 @@ class Navigator:
         self,
         spec: PhaseSpec,
         yaws: Sequence[float],
-        seen: _Seen | None,
+        seen: Seen | None,
         prompt: Prompt | None,
-        decided: _Decided | None,
+        decided: Decided | None,
         notes: list[str],
         seconds: dict[str, float],
         start: float,
         ended_by: str | None,
+        extra: list[Tagged],
     ) -> StepRecord:
         answer = None if decided is None else decided.answer
         outcome = None if answer is None else answer.outcome
         failed_by = outcome.error_type if isinstance(outcome, Failure) else None
+        acted = Acted() if decided is None else decided.acted
         if decided is not None:
             seconds.update(
                 inference=decided.answer.inference_s,
                 parse=decided.answer.parse_s,
-                actuation=decided.acted.actuation_s,
+                actuation=acted.actuation_s,
             )
+        tagged = [] if seen is None or seen.tagged is None else [seen.tagged]
+        tagging = [*tagged, *extra]
         return StepRecord(
             index=len(self._records),
             phase=spec.name,
@@ -823,8 +545,9 @@ class Navigator:
             sentences=[] if seen is None else list(seen.description.sentences),
             tags=[] if seen is None else seen.tags,
             images=self._kept_images(prompt, len(self._records), notes),
-            tagging_calls=0 if seen is None else seen.tagging_calls,
-            tagging_usage=None if seen is None else seen.tagging_usage,
+            tagging_calls=sum(t.calls for t in tagging),
+            tagging_usage=sum_usage([t.usage for t in tagging]),
+            tagging_usage_unknown=sum(t.usage_unknown for t in tagging),
             prompt_chars=0 if prompt is None else prompt.char_count,
             prompt_images=0 if prompt is None else prompt.image_count,
             replies=[] if answer is None else list(answer.replies),
@@ -834,8 +557,8 @@ class Navigator:
             command=None if decided is None else decided.step.command,
             clamps=[] if decided is None else list(decided.step.clamps),
             notes=notes,
-            motion=None if decided is None else decided.acted.motion,
-            pose=None if decided is None else decided.acted.pose,
+            motion=acted.motion,
+            pose=acted.pose,
             model=None if answer is None else answer.model,
             usage=None if answer is None else answer.usage,
             timings=StageTimings(total=self.clock() - start, **seconds),
@@ -871,12 +594,6 @@ class Navigator:
                 self._trace.result(self.result())
                 self._close_trace()
 
-    def _end(self, notes: list[str], reason: str, *, stop: bool) -> None:
-        notes.append(reason)
-        self._state = dataclasses.replace(self._state, phase=Phase.DONE, done_reason=reason)
-        if stop:
-            self._send_stop(notes)
-
     def _remember(self, obstacles: ObstacleScan, motion: MotionResult | None) -> None:
         """Keep the obstacle points of the last observations, moved into the robot's new frame."""
         keep = self.config.obstacle_memory_steps
@@ -884,9 +601,3 @@ class Navigator:
         self._memory = [
             remember_obstacles(scan, turned, moved) for scan in [obstacles, *self._memory][:keep]
         ]
-
-    def _send_stop(self, notes: list[str]) -> None:
-        try:
-            self.robot.execute(Stop())
-        except Exception as err:  # noted: the episode is already over
-            notes.append(f"sending Stop after the failure also failed: {error_text(err)}")

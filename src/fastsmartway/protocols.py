@@ -25,6 +25,7 @@ __all__ = [
     "Command",
     "Completion",
     "CompletionStream",
+    "Interruptible",
     "MotionResult",
     "Move",
     "NoTagger",
@@ -218,6 +219,23 @@ class Robot(Protocol):
     ``execute(Stop())`` halts the robot (and ends an episode)."""
 
     def execute(self, command: Command) -> MotionResult: ...
+
+
+@runtime_checkable
+class Interruptible(Protocol):
+    """Optional for a :class:`Robot` whose ``execute()`` blocks while the base moves: how a
+    halt reaches that call (``docs/navigator.md``, "One owner of the robot").
+
+    ``request_stop()`` is called from another thread while ``execute()`` (or, for a robot that
+    is also the sensor, ``observe()``) runs, or just before it starts. It must return at once,
+    never command the hardware itself, and make the call in progress, or the next one to
+    start, return within one control period: the control loop polls the request, halts the
+    base and reports what was done (a Move cut short: ``moved_m`` below the distance asked).
+    The request holds until ``execute(Stop())``, which clears it; the navigator always sends
+    that Stop once the interrupted call has returned.
+    """
+
+    def request_stop(self) -> None: ...
 
 
 @runtime_checkable

@@ -4,7 +4,7 @@ One :class:`StepRecord` per decision and an :class:`EpisodeResult` per
 episode, as typed pydantic models over the package's own value types
 (:class:`~fastsmartway.Move`, :class:`~fastsmartway.MotionResult`, the
 decisions, ...), so a record is JSON as it stands. A trace is a JSONL file:
-a header, one line per step, a footer (format ``fastsmartway-trace/2``,
+a header, one line per step, a footer (format ``fastsmartway-trace/4``,
 ``docs/design.md``, "Traces"). :class:`TraceWriter` writes it incrementally,
 :func:`read_trace` reads it back into the same models.
 """
@@ -45,11 +45,12 @@ __all__ = [
     "read_trace",
 ]
 
-FORMAT = "fastsmartway-trace/3"
+FORMAT = "fastsmartway-trace/4"
 """The trace format written; version 2 has typed decision, command, motion and pose fields,
-version 3 spells the disambiguation phase as everywhere else ("disambiguation")."""
+version 3 spells the disambiguation phase as everywhere else ("disambiguation"), version 4
+counts billed tagging calls of unknown usage (``tagging_usage_unknown``)."""
 
-READABLE_FORMATS = ("fastsmartway-trace/2", FORMAT)
+READABLE_FORMATS = ("fastsmartway-trace/2", "fastsmartway-trace/3", FORMAT)
 """The trace formats :func:`read_trace` reads (a /2 trace's "disambiguate" reads as the phase)."""
 
 STAGES = ("perception", "describe", "tagging", "prompt", "inference", "parse", "actuation")
@@ -156,7 +157,10 @@ class StepRecord(_Record):
             navigator keeps them).
         tagging_calls: the tagger's calls for this step (0 without a tagger).
         tagging_usage: the tokens those calls spent (a tagger that asks a model), counted
-            apart from ``usage`` (the decision's) and added to the run's cost.
+            apart from ``usage`` (the decision's) and added to the run's cost; a call abandoned
+            past its deadline is counted with the step during which it ended.
+        tagging_usage_unknown: billed tagging calls whose tokens are unknown (the server
+            reported none, or the call had not ended when the episode did).
         prompt_chars, prompt_images: size of the first prompt sent.
         replies: every raw reply, re-asks included, in order.
         problems: the parse problems of each unusable reply, in order.
@@ -186,6 +190,7 @@ class StepRecord(_Record):
     images: list[ImageRef] = Field(default_factory=list)
     tagging_calls: int = 0
     tagging_usage: Usage | None = None
+    tagging_usage_unknown: int = 0
     prompt_chars: int = 0
     prompt_images: int = 0
     replies: list[str] = Field(default_factory=list)

@@ -228,21 +228,13 @@ def check_mllm(mllm: Any) -> None:
 
 
 def check_sensor(sensor: Any) -> None:
-    """Run a Sensor adapter against its protocol: frontal and panorama requests."""
+    """Run a Sensor adapter against its protocol: frontal and panorama requests, each answer
+    judged by the rule the navigator applies (:func:`fastsmartway.perception.view_problems`)."""
+    from .perception import view_problems
+
     for yaws in ([30.0, 0.0, -30.0], [30.0 * i for i in range(12)]):
-        views = sensor.observe(yaws)
-        _require(isinstance(views, list), f"observe() returned {type(views).__name__}, not a list")
-        _require(len(views) == len(yaws), f"observe({len(yaws)} yaws) returned {len(views)} views")
-        for view, yaw in zip(views, yaws, strict=True):
-            _require(
-                isinstance(view, View), f"observe() returned a {type(view).__name__}, not a View"
-            )
-            _require(
-                abs(wrap_deg(view.yaw_deg - yaw)) < 1e-6,
-                f"asked yaw {yaw}, got {view.yaw_deg}",
-            )
-            _require(view.depth is not None, f"the view at yaw {yaw} has no depth")
-            _require(view.rgb is not None, f"the view at yaw {yaw} has no RGB image")
+        problems = view_problems(sensor.observe(yaws), yaws)
+        _require(not problems, "; ".join(problems))
 
 
 def check_robot(robot: Any) -> None:

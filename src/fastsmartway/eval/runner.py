@@ -210,7 +210,9 @@ def _usage_fields(
         "completion_tokens": usage.completion_tokens,
         "total_tokens": usage.total_tokens,
         "cached_tokens": usage.cached_tokens,
-        "usage_unknown_steps": sum(1 for r in called if r.usage is None),
+        # model calls billed whose tokens are unknown: decisions and tagging calls alike
+        "usage_unknown_steps": sum(1 for r in called if r.usage is None)
+        + sum(r.tagging_usage_unknown for r in records),
         "model": model,
         "cost_usd": cost_usd(total, model, prices),
         "tagging_calls": sum(r.tagging_calls for r in records),

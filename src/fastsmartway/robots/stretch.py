@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
@@ -132,22 +133,50 @@ class StretchRobot:
         self.frame_period_s = 1.0 / non_negative("frame_rate_hz", frame_rate_hz, "Hz")
         self.clock, self.sleep = clock, sleep
         self.log: list[str] = []
+        self._stop_requested = threading.Event()
 
     # -- the head ----------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Make the motion in progress (or the next to start) end within one control period:
+        the base is halted where it is and the call reports what it did. From any thread;
+        returns at once; held until the next ``execute(Stop())`` (:class:`~fastsmartway.Interruptible`)."""
+        self._stop_requested.set()
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop_requested.is_set()
+
+    def _wait_for(self, joint: Any, what: str) -> bool:
+        """Wait until ``joint`` is at its setpoint, asking one frame period at a time (stretch_body
+        polls status every 0.1 s and says False at its timeout) so that a stop request ends the
+        wait; False when a stop was requested.
+
+        Raises:
+            RobotError: not at the setpoint within ``timeout_s``.
+        """
+        deadline = self.clock() + self.timeout_s
+        while not self._stop_requested.is_set():
+            if joint.wait_until_at_setpoint(timeout=self.frame_period_s) is not False:
+                return True
+            if self.clock() > deadline:
+                raise RobotError(f"the {what} did not reach its setpoint in {self.timeout_s:g} s")
+        return False
 
     def _pan(self, yaw_deg: float) -> None:
         head = self.body.head
         head.move_to("head_pan", math.radians(self.pan_sign * yaw_deg))
         head.move_to("head_tilt", -math.radians(self.tilt_deg))
         self.body.push_command()
-        head.get_joint("head_pan").wait_until_at_setpoint(timeout=self.timeout_s)
+        self._wait_for(head.get_joint("head_pan"), "head pan")
 
-    def _turn_base(self, turn_deg: float) -> None:
+    def _turn_base(self, turn_deg: float) -> bool:
+        """Rotate the base by ``turn_deg``; False when a stop request cut it short."""
         if not turn_deg:
-            return
+            return True
         self.body.base.rotate_by(math.radians(turn_deg))
         self.body.push_command()
-        self.body.base.wait_until_at_setpoint(timeout=self.timeout_s)
+        return self._wait_for(self.body.base, "base rotation")
 
     def pan_limits_deg(self) -> tuple[float, float]:
         """The head's pan range as yaws (CCW, degrees; ``pan_sign`` applied), from the joint's
@@ -262,11 +291,12 @@ class StretchRobot:
         try:
             self._pan(0.0)
             for yaw in yaws:
-                self._turn_base(wrap_deg(yaw - heading))
+                if not self._turn_base(wrap_deg(yaw - heading)):
+                    raise RobotError("observe() ended by a stop request while the base turned")
                 heading = yaw
                 views.append(self.capture(yaw))
         finally:
-            if wrap_deg(heading):
+            if wrap_deg(heading) and not self._stop_requested.is_set():
                 self._turn_base(wrap_deg(-heading))
         return views
 
@@ -284,24 +314,30 @@ class StretchRobot:
         its braking distance, or at once on a guarded contact (``collided``). A Stop (or a
         guard stop) sends zero increments, which end the base's motion where it is. Every exit
         from a rotation or translation halts the base (an exception, a timeout, an interrupt
-        included). In a dry run nothing moves and the result says so (0 turned, 0 moved).
+        included). A stop request (:meth:`request_stop`, from another thread) ends the motion
+        at the next control period, halted, and holds until the next Stop, which clears it. In
+        a dry run nothing moves and the result says so (0 turned, 0 moved).
 
         Raises:
             RobotError: the base did not reach its target within ``timeout_s`` (halted).
         """
         if self.dry_run:
             self.log.append(f"dry run: would execute {command}")
+            if isinstance(command, Stop):
+                self._stop_requested.clear()
             return MotionResult(0.0, 0.0)
         if isinstance(command, Stop):
             self._halt()
+            self._stop_requested.clear()
             return MotionResult(0.0, 0.0)
         try:
             start = self.pose()
-            if command.turn_deg:
-                self._turn_base(command.turn_deg)
+            turning = not self._stop_requested.is_set()
+            if command.turn_deg and turning:
+                turning = self._turn_base(command.turn_deg)
             turned = wrap_deg(self.pose().yaw_deg - start.yaw_deg)
             moved, stopped, collided = 0.0, False, False
-            if command.forward_m > 0:
+            if command.forward_m > 0 and turning:
                 moved, stopped, collided = self._translate(command.forward_m)
             return MotionResult(turned, moved, collided, stopped)
         finally:
@@ -323,6 +359,9 @@ class StretchRobot:
         while True:
             done = moved()
             if done >= forward_m - 0.01:
+                return done, False, False
+            if self._stop_requested.is_set():
+                self.log.append(f"stop requested after {done:.2f} m: the base halted")
                 return done, False, False
             if self._in_contact():
                 self.log.append(f"contact after {done:.2f} m: the base stopped at once")

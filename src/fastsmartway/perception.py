@@ -1,0 +1,321 @@
+"""The navigator's perception: the sensor call and its views checked, described and scanned, and
+the tagger's calls, one at a time and under a deadline, every billed call counted
+(``docs/navigator.md``, ``docs/latency.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from .camera import View, wrap_deg
+from .clearance import ObstacleScan, obstacles_of
+from .describe import (
+    DescriberConfig,
+    SpatialDescription,
+    frontal_description,
+    panorama_description,
+    scan_views,
+)
+from .errors import InvalidInputError
+from .hardware import Hardware, HardwareClosedError
+from .protocols import NoTagger, Tagger, Usage
+from .records import sum_usage
+from .tasks import ScopeClosedError, Task, TaskScope
+
+__all__ = [
+    "MAX_TAGS_PER_IMAGE",
+    "MAX_TAG_CHARS",
+    "PerceptionError",
+    "Seen",
+    "Tagged",
+    "Tagging",
+    "perceive",
+    "view_problems",
+]
+
+MAX_TAG_CHARS = 40
+"""The longest object name a prompt shows (longer names are cut, with a note)."""
+MAX_TAGS_PER_IMAGE = 20
+"""The most object names a prompt shows per image (the rest are dropped, with a note)."""
+
+Clock = Callable[[], float]
+
+
+class PerceptionError(Exception):
+    """The sensor failed or its views are unusable: the episode ends. ``error_type`` names the
+    cause's class; ``seconds`` holds the stage timings measured before it."""
+
+    def __init__(self, reason: str, error_type: str, **seconds: float) -> None:
+        super().__init__(reason)
+        self.error_type = error_type
+        self.seconds = seconds
+
+
+def view_problems(views: Any, yaws_deg: Sequence[float]) -> list[str]:
+    """What is wrong with ``views`` as the answer to ``observe(yaws_deg)``: a list, one
+    :class:`~fastsmartway.View` per yaw in order, each at its yaw (modulo 360), with depth and
+    an RGB image. The one rule the navigator and :func:`fastsmartway.testing.check_sensor`
+    share; empty when the views are usable."""
+    if not isinstance(views, list):
+        return [f"observe() returned {type(views).__name__}, not a list"]
+    if len(views) != len(yaws_deg):
+        return [f"observe({len(yaws_deg)} yaws) returned {len(views)} views"]
+    kinds = [type(v).__name__ for v in views if not isinstance(v, View)]
+    if kinds:
+        return [f"observe() returned {', '.join(sorted(set(kinds)))}, not Views"]
+    if not all(
+        abs(wrap_deg(v.yaw_deg - float(y))) < 1e-6 for v, y in zip(views, yaws_deg, strict=True)
+    ):
+        got = [v.yaw_deg for v in views]
+        return [f"asked for views at yaws {[float(y) for y in yaws_deg]}, got {got}"]
+    problems = [f"view {i}: no depth" for i, v in enumerate(views) if v.depth is None]
+    missing = [i for i, view in enumerate(views) if view.rgb is None]
+    if missing:
+        problems.append(f"views {missing} have no RGB image for the prompt")
+    return problems
+
+
+@dataclass(frozen=True, slots=True)
+class Tagged:
+    """What one step's tagging gave: the tags, notes, the tagger's calls (0 without a tagger),
+    the tokens reported, the calls billed whose tokens are unknown, seconds."""
+
+    tags: list[list[str]]
+    notes: tuple[str, ...] = ()
+    calls: int = 0
+    usage: Usage | None = None
+    usage_unknown: int = 0
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Seen:
+    """One observation: the views, their description and obstacle scan, the tags, and notes."""
+
+    views: list[View]
+    description: SpatialDescription
+    obstacles: ObstacleScan
+    tags: list[list[str]]
+    notes: tuple[str, ...]
+    seconds: dict[str, float]
+    tagged: Tagged | None = None
+
+    @property
+    def images(self) -> list[Any]:
+        return [view.rgb for view in self.views]
+
+    def with_tags(self, tagged: Tagged) -> Seen:
+        return dataclasses.replace(
+            self, tags=tagged.tags, tagged=tagged,
+            seconds={**self.seconds, "tagging": tagged.seconds},
+        )  # fmt: skip
+
+
+def perceive(
+    hardware: Hardware,
+    yaws: Sequence[float],
+    panorama: bool,
+    describer: DescriberConfig,
+    clock: Clock,
+) -> Seen:
+    """Views at ``yaws`` through the robot's owner, checked, described and scanned (untagged).
+
+    Raises:
+        PerceptionError: the sensor failed or its views are unusable.
+        HardwareClosedError: the episode halted the robot before the call.
+    """
+    t = clock()
+    try:
+        views = hardware.observe(yaws)
+    except HardwareClosedError:
+        raise
+    except Exception as err:
+        raise PerceptionError(
+            f"sensor error: {type(err).__name__}: {err}", type(err).__name__,
+            perception=clock() - t,
+        ) from err  # fmt: skip
+    perception = clock() - t
+    problems = view_problems(views, yaws)
+    if problems:
+        raise PerceptionError(
+            f"sensor error: {'; '.join(problems)[:500]}", "InvalidInputError", perception=perception
+        )
+    t = clock()
+    try:
+        # one scan of every column of every view serves the sentences and the safety clamp
+        # (docs/safety.md)
+        scan = scan_views(views, describer)
+        describe = panorama_description if panorama else frontal_description
+        description, obstacles = describe(scan), obstacles_of(scan)
+    except InvalidInputError as err:
+        raise PerceptionError(
+            f"sensor error: unusable views: {err}", type(err).__name__,
+            perception=perception, describe=clock() - t,
+        ) from err  # fmt: skip
+    seconds = {"perception": perception, "describe": clock() - t}
+    return Seen(views, description, obstacles, [[] for _ in views], (), seconds)
+
+
+def _bounded(tags: Any, n_images: int) -> tuple[list[list[str]], list[str]]:
+    """The tagger's answer as lists of names within the prompt's budget, and what was cut.
+
+    Raises:
+        InvalidInputError: not one list of names per image.
+    """
+    if (
+        not isinstance(tags, (list, tuple))
+        or len(tags) != n_images
+        or not all(
+            isinstance(names, (list, tuple)) and all(isinstance(n, str) for n in names)
+            for names in tags
+        )
+    ):
+        raise InvalidInputError(f"tagger: expected {n_images} lists of names, got {tags!r:.120}")
+    kept, cut = [], []
+    for i, names in enumerate(tags, start=1):
+        long = sum(1 for n in names if len(n) > MAX_TAG_CHARS)
+        if long:
+            cut.append(f"image {i}: {long} names over {MAX_TAG_CHARS} characters cut")
+        if len(names) > MAX_TAGS_PER_IMAGE:
+            cut.append(f"image {i}: {len(names)} names, the first {MAX_TAGS_PER_IMAGE} kept")
+        kept.append([n[:MAX_TAG_CHARS] for n in names[:MAX_TAGS_PER_IMAGE]])
+    return kept, cut
+
+
+class Tagging:
+    """The navigator's use of its tagger: one call at a time (never two on the same tagger,
+    across steps and episodes), each under ``timeout_s`` when given, run in the episode's
+    scope; a call past its deadline is abandoned: the step goes on with no tags, nothing it
+    returns is used, and its tokens are counted when it ends (or counted unknown when the
+    episode ends first). Never raises for the tagger's faults: they are the recorded fallback
+    of no tags.
+
+    A tagger is billed when it has a ``last_usage`` attribute (:class:`~fastsmartway.MLLMTagger`):
+    each call's tokens are read from it, whether the reply parsed or not.
+    """
+
+    def __init__(self, tagger: Tagger, clock: Clock, timeout_s: float | None) -> None:
+        self.tagger, self.clock, self.timeout_s = tagger, clock, timeout_s
+        # the last call abandoned past its deadline (it keeps the next from starting while it
+        # runs), its step, and whether its tokens are accounted for (as unknown, when an
+        # episode ended before it did); what ended abandoned calls left to count
+        self._abandoned: Task[Tagged] | None = None
+        self._abandoned_step = 0
+        self._accounted = False
+        self._owed: list[Tagged] = []
+
+    @property
+    def active(self) -> bool:
+        return not isinstance(self.tagger, NoTagger)
+
+    @property
+    def billed(self) -> bool:
+        return hasattr(self.tagger, "last_usage")
+
+    def call(self, images: list[Any]) -> Tagged:
+        """One tagger call, in this thread: tags, notes, tokens, seconds."""
+        t = self.clock()
+        if not self.active:
+            return Tagged([[] for _ in images], seconds=self.clock() - t)
+        usage: Usage | None = None
+        try:
+            raw = self.tagger.tag(images)
+            usage = self._usage()
+            tags, cut = _bounded(raw, len(images))
+            notes = (f"tags cut to the prompt's budget: {'; '.join(cut)}",) if cut else ()
+            unknown = int(self.billed and usage is None)
+            return Tagged(tags, notes, 1, usage, unknown, self.clock() - t)
+        except Exception as err:  # recorded fallback: the step goes on without tags
+            usage = usage or self._usage()  # a reply that did not parse was billed all the same
+            note = f"tagging failed, continuing without object tags: {type(err).__name__}: {err}"
+            return Tagged([[] for _ in images], (note[:500],), 1, usage, 0, self.clock() - t)
+
+    def _usage(self) -> Usage | None:
+        usage = getattr(self.tagger, "last_usage", None)
+        return usage if isinstance(usage, Usage) else None
+
+    def start(self, scope: TaskScope, images: list[Any], step: int) -> Task[Tagged] | Tagged:
+        """Start a call in ``scope``; or, when an abandoned call still runs, no tags now."""
+        self._settle()
+        if self._abandoned is not None:
+            return Tagged(
+                [[] for _ in images],
+                (f"tagging skipped: the tagger is still busy with step {self._abandoned_step}'s "
+                 "abandoned call (one call at a time)",),
+            )  # fmt: skip
+        try:
+            return scope.start("fastsmartway-tagging", self.call, images)
+        except ScopeClosedError:
+            return Tagged([[] for _ in images], ("tagging not started: the episode is ending",))
+
+    def wait(self, task: Task[Tagged] | Tagged, started: float, n: int, step: int) -> Tagged:
+        """The call's tags, waiting until ``timeout_s`` after ``started`` at most; past it the
+        call is abandoned and the step has no tags."""
+        if isinstance(task, Tagged):
+            return task
+        left = None if self.timeout_s is None else max(0.0, started + self.timeout_s - self.clock())
+        if task.wait(left):
+            return task.result()
+        self.abandon(task, step)
+        return Tagged(
+            [[] for _ in range(n)],
+            (f"tagging abandoned: no tags within {self.timeout_s:g} s; continuing without object "
+             "tags (its tokens are counted when it ends)",),
+            calls=1, seconds=self.clock() - started,
+        )  # fmt: skip
+
+    def abandon(self, task: Task[Tagged] | Tagged | None, step: int) -> None:
+        """A call nothing will wait for: its tokens are counted by :meth:`late`."""
+        if isinstance(task, Task):
+            self._settle()
+            self._abandoned, self._abandoned_step, self._accounted = task, step, False
+
+    def tag(self, scope: TaskScope, images: list[Any], step: int) -> Tagged:
+        """Tag now, for a step that waits for its tags: in this thread when there is no
+        deadline, else in ``scope`` under it."""
+        self._settle()
+        if self.timeout_s is None and self._abandoned is None:
+            return self.call(images)
+        started = self.clock()
+        return self.wait(self.start(scope, images, step), started, len(images), step)
+
+    def _settle(self) -> None:
+        """An abandoned call that has ended: what it spent is owed to the next record."""
+        task, step = self._abandoned, self._abandoned_step
+        if task is None or not task.done():
+            return
+        self._abandoned = None
+        if self._accounted:  # counted as unknown when its episode ended
+            return
+        try:
+            got = task.result()
+        except BaseException as err:
+            self._owed.append(
+                Tagged([], (f"step {step}'s abandoned tagging call ended with {err!r:.200}",))
+            )
+            return
+        note = f"step {step}'s abandoned tagging call ended; its tags are not used"
+        self._owed.append(Tagged([], (note,), 0, got.usage, got.usage_unknown))
+
+    def late(self, *, ending: bool) -> Tagged | None:
+        """What abandoned calls that have ended since spent, to count with this step; at the
+        episode's end (``ending``), one still running is counted as usage unknown (and still
+        keeps the next call from starting until it ends)."""
+        self._settle()
+        if ending and self._abandoned is not None and not self._accounted:
+            self._accounted = True
+            self._owed.append(Tagged(
+                [], (f"step {self._abandoned_step}'s abandoned tagging call had not ended when "
+                     "the episode did: its tokens are unknown",),
+                usage_unknown=int(self.billed),
+            ))  # fmt: skip
+        owed, self._owed = self._owed, []
+        if not owed:
+            return None
+        return Tagged(
+            [], tuple(n for t in owed for n in t.notes), 0,
+            sum_usage([t.usage for t in owed]), sum(t.usage_unknown for t in owed),
+        )  # fmt: skip
