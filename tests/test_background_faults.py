@@ -68,8 +68,22 @@ SCRIPT = [replies.initial(1, 1.0), replies.step("A", 2, 0.5), replies.step("A", 
           replies.step("E")]  # fmt: skip
 
 
+_BEFORE: set[threading.Thread] = set()
+
+
+@pytest.fixture(autouse=True)
+def _threads_before():
+    _BEFORE.clear()
+    _BEFORE.update(threading.enumerate())
+
+
+def _threads(prefix="fastsmartway"):
+    """The navigator's threads started since the test began (another test's stragglers aside)."""
+    return [t for t in threading.enumerate() if t.name.startswith(prefix) and t not in _BEFORE]
+
+
 def _tagging_threads():
-    return [t for t in threading.enumerate() if t.name.startswith("fastsmartway-tagging")]
+    return _threads("fastsmartway-tagging")
 
 
 def _wait_threads_gone(seconds):
@@ -193,7 +207,7 @@ def test_a_fault_of_the_early_motion_stops_the_robot_and_is_recorded(kind):
     result = nav.run("Go.")
     assert result.done_reason.startswith("robot error")
     assert isinstance(robot.commands[-1], Stop)
-    assert not [t for t in threading.enumerate() if t.name.startswith("fastsmartway")]
+    assert not _threads()
 
 
 @pytest.mark.parametrize("kind", ["raises", "garbage"])
@@ -211,7 +225,7 @@ def test_a_fault_of_the_look_ahead_stops_the_robot_and_is_recorded(kind):
     assert len(result.records) == 2
     assert any("the perception started ahead failed" in n for n in result.records[-1].notes)
     assert isinstance(robot.commands[-1], Stop)
-    assert not [t for t in threading.enumerate() if t.name.startswith("fastsmartway")]
+    assert not _threads()
 
 
 def test_a_decision_call_past_its_deadline_is_a_failed_step_and_its_thread_is_joined():
@@ -231,7 +245,7 @@ def test_a_decision_call_past_its_deadline_is_a_failed_step_and_its_thread_is_jo
     assert robot.moves == []
     assert isinstance(robot.commands[-1], Stop)
     time.sleep(0.7)
-    assert not [t for t in threading.enumerate() if t.name.startswith("fastsmartway")]
+    assert not _threads()
 
 
 def test_free_text_mode_never_acts_on_a_draft_object():

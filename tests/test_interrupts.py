@@ -241,8 +241,28 @@ def _fakes(trigger, tagging="beside", stream=True, clock=None, tagging_timeout_s
     return nav, robot, timeline
 
 
+_BEFORE: set[threading.Thread] = set()
+
+
 def _navigator_threads():
-    return [t.name for t in threading.enumerate() if t.name.startswith("fastsmartway")]
+    """The navigator's threads started since the test began (another test's stragglers aside)."""
+    return [t.name for t in threading.enumerate()
+            if t.name.startswith("fastsmartway") and t not in _BEFORE]  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def _threads_before():
+    _BEFORE.clear()
+    _BEFORE.update(threading.enumerate())
+
+
+@pytest.fixture(autouse=True)
+def _python_sigint():
+    """Python's own SIGINT handler (KeyboardInterrupt) for the test: a library loaded by an
+    earlier test (distributed, a browser driver) may have installed its own."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
 
 
 def _run_interrupted(nav):
