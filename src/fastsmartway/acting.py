@@ -91,4 +91,4 @@ def act(hardware: Hardware, command: Command | None, clock: Callable[[], float])
         except Exception as err:  # the pose is optional (a halt may refuse it); noted
             pose = None
             notes.append(f"pose unavailable: {error_text(err)}")
-    return Acted(result, pose, tuple(notes), actuation)
+    return Acted(motion=result, pose=pose, notes=tuple(notes), actuation_s=actuation)

@@ -199,4 +199,5 @@ class EarlyAction:
             stream=streamed.timings,
             notes=() if completion is None else completion.notes,
         )
-        return Decided(answer, agent.with_history(step, history), acted, tuple(notes))
+        settled = agent.with_history(step, history)
+        return Decided(answer=answer, step=settled, acted=acted, notes=tuple(notes))

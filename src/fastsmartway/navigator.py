@@ -509,7 +509,8 @@ class Navigator:
         assert answer.outcome is not None
         step = agent.transition(state, seen.description, answer.outcome, self.config, scan)
         acted = act(self._hardware, step.command, self.clock)
-        return Decided(answer, step, acted, answer.notes + step.notes + acted.notes)
+        notes = answer.notes + step.notes + acted.notes
+        return Decided(answer=answer, step=step, acted=acted, notes=notes)
 
     # -- record --------------------------------------------------------------------
 

@@ -156,7 +156,8 @@ def perceive(
             perception=perception, describe=clock() - t,
         ) from err  # fmt: skip
     seconds = {"perception": perception, "describe": clock() - t}
-    return Seen(views, description, obstacles, [[] for _ in views], (), seconds)
+    return Seen(views=views, description=description, obstacles=obstacles,
+                tags=[[] for _ in views], notes=(), seconds=seconds)  # fmt: skip
 
 
 def _bounded(tags: Any, n_images: int) -> tuple[list[list[str]], list[str]]:
@@ -219,7 +220,7 @@ class Tagging:
         """One tagger call, in this thread: tags, notes, tokens, seconds."""
         t = self.clock()
         if not self.active:
-            return Tagged([[] for _ in images], seconds=self.clock() - t)
+            return Tagged(tags=[[] for _ in images], seconds=self.clock() - t)
         usage: Usage | None = None
         try:
             raw = self.tagger.tag(images)
@@ -227,11 +228,13 @@ class Tagging:
             tags, cut = _bounded(raw, len(images))
             notes = (f"tags cut to the prompt's budget: {'; '.join(cut)}",) if cut else ()
             unknown = int(self.billed and usage is None)
-            return Tagged(tags, notes, 1, usage, unknown, self.clock() - t)
+            return Tagged(tags=tags, notes=notes, calls=1, usage=usage, usage_unknown=unknown,
+                          seconds=self.clock() - t)  # fmt: skip
         except Exception as err:  # recorded fallback: the step goes on without tags
             usage = usage or self._usage()  # a reply that did not parse was billed all the same
             note = f"tagging failed, continuing without object tags: {type(err).__name__}: {err}"
-            return Tagged([[] for _ in images], (note[:500],), 1, usage, 0, self.clock() - t)
+            return Tagged(tags=[[] for _ in images], notes=(note[:500],), calls=1, usage=usage,
+                          seconds=self.clock() - t)  # fmt: skip
 
     def _usage(self) -> Usage | None:
         usage = getattr(self.tagger, "last_usage", None)
@@ -241,15 +244,14 @@ class Tagging:
         """Start a call in ``scope``; or, when an abandoned call still runs, no tags now."""
         self._settle()
         if self._abandoned is not None:
-            return Tagged(
-                [[] for _ in images],
-                (f"tagging skipped: the tagger is still busy with step {self._abandoned_step}'s "
-                 "abandoned call (one call at a time)",),
-            )  # fmt: skip
+            note = (f"tagging skipped: the tagger is still busy with step {self._abandoned_step}'s "
+                    "abandoned call (one call at a time)")  # fmt: skip
+            return Tagged(tags=[[] for _ in images], notes=(note,))
         try:
             return scope.start("fastsmartway-tagging", self.call, images)
         except ScopeClosedError:
-            return Tagged([[] for _ in images], ("tagging not started: the episode is ending",))
+            note = "tagging not started: the episode is ending"
+            return Tagged(tags=[[] for _ in images], notes=(note,))
 
     def wait(self, task: Task[Tagged] | Tagged, started: float, n: int, step: int) -> Tagged:
         """The call's tags, waiting until ``timeout_s`` after ``started`` at most; past it the
@@ -260,12 +262,10 @@ class Tagging:
         if task.wait(left):
             return task.result()
         self.abandon(task, step)
-        return Tagged(
-            [[] for _ in range(n)],
-            (f"tagging abandoned: no tags within {self.timeout_s:g} s; continuing without object "
-             "tags (its tokens are counted when it ends)",),
-            calls=1, seconds=self.clock() - started,
-        )  # fmt: skip
+        note = (f"tagging abandoned: no tags within {self.timeout_s:g} s; continuing without "
+                "object tags (its tokens are counted when it ends)")  # fmt: skip
+        return Tagged(tags=[[] for _ in range(n)], notes=(note,), calls=1,
+                      seconds=self.clock() - started)  # fmt: skip
 
     def abandon(self, task: Task[Tagged] | Tagged | None, step: int) -> None:
         """A call nothing will wait for: its tokens are counted by :meth:`late`."""
@@ -292,13 +292,13 @@ class Tagging:
             return
         try:
             got = task.result()
-        except BaseException as err:
-            self._owed.append(
-                Tagged([], (f"step {step}'s abandoned tagging call ended with {err!r:.200}",))
-            )
+        except BaseException as err:  # the call was abandoned; how it ended is noted
+            note = f"step {step}'s abandoned tagging call ended with {err!r:.200}"
+            self._owed.append(Tagged(tags=[], notes=(note,)))
             return
         note = f"step {step}'s abandoned tagging call ended; its tags are not used"
-        self._owed.append(Tagged([], (note,), 0, got.usage, got.usage_unknown))
+        owed = Tagged(tags=[], notes=(note,), usage=got.usage, usage_unknown=got.usage_unknown)
+        self._owed.append(owed)
 
     def late(self, *, ending: bool) -> Tagged | None:
         """What abandoned calls that have ended since spent, to count with this step; at the
@@ -307,15 +307,14 @@ class Tagging:
         self._settle()
         if ending and self._abandoned is not None and not self._accounted:
             self._accounted = True
-            self._owed.append(Tagged(
-                [], (f"step {self._abandoned_step}'s abandoned tagging call had not ended when "
-                     "the episode did: its tokens are unknown",),
-                usage_unknown=int(self.billed),
-            ))  # fmt: skip
+            note = (f"step {self._abandoned_step}'s abandoned tagging call had not ended when the "
+                    "episode did: its tokens are unknown")  # fmt: skip
+            self._owed.append(Tagged(tags=[], notes=(note,), usage_unknown=int(self.billed)))
         owed, self._owed = self._owed, []
         if not owed:
             return None
         return Tagged(
-            [], tuple(n for t in owed for n in t.notes), 0,
-            sum_usage([t.usage for t in owed]), sum(t.usage_unknown for t in owed),
+            tags=[], notes=tuple(n for t in owed for n in t.notes),
+            usage=sum_usage([t.usage for t in owed]),
+            usage_unknown=sum(t.usage_unknown for t in owed),
         )  # fmt: skip
