@@ -18,7 +18,7 @@ import json
 
 import fastsmartway as fsw
 from fastsmartway import sim
-from fastsmartway.cli import NavigatorFactory
+from fastsmartway.factory import NavigatorFactory
 
 
 def _get(value, key):

@@ -47,6 +47,7 @@ RANKS: dict[str, int] = {
     "tokens": 16,
     "topdown": 16,
     "eval": 17,
+    "factory": 17,
     "sim": 17,
     "habitat": 17,
     "robots": 17,

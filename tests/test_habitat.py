@@ -246,7 +246,7 @@ def test_a_backend_without_a_top_down_view_gets_a_map_that_says_so(scenes, tmp_p
     with pytest.raises(SimulatorError, match="has no topdown_view"):
         env.top_down_view()
     from fastsmartway import AgentConfig
-    from fastsmartway.cli import NavigatorFactory
+    from fastsmartway.factory import NavigatorFactory
 
     report = evaluate([episode], lambda: HabitatEnvironment(_NoTopDown(), scenes),
                       NavigatorFactory("random", AgentConfig(), {}), workers=1, progress=False,
@@ -298,7 +298,7 @@ class Crashing(SimulatorBackend):
 def test_evaluate_in_habitat_through_the_bridge_with_a_crash(scenes, monkeypatch):
     """Two episodes through the bridge; the bridge dies in the second: an error row, the first fine."""
     from fastsmartway import AgentConfig
-    from fastsmartway.cli import NavigatorFactory
+    from fastsmartway.factory import NavigatorFactory
 
     factory = HabitatFactory(str(scenes), python=sys.executable, backend="test_habitat:Crashing")
     import os

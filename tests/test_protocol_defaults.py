@@ -8,7 +8,7 @@ import logging
 
 import fake_env
 from fastsmartway import AgentConfig, evaluate
-from fastsmartway.cli import _config
+from fastsmartway.cli.common import agent_config as _config
 
 
 def test_every_report_gives_both_rules_from_the_same_rows():

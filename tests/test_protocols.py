@@ -97,7 +97,7 @@ def test_evaluate_applies_and_reports_the_preset():
 def test_the_simulator_reports_a_dense_path_and_tl_is_its_length():
     """Dense positions at most 0.25 m apart; TL equals the sum of the dense segment lengths."""
     eps = sim.procedural_episodes(2, seed=3)
-    from fastsmartway.cli import NavigatorFactory
+    from fastsmartway.factory import NavigatorFactory
 
     report = evaluate(eps, sim.ProceduralEnvironment, NavigatorFactory("oracle", AgentConfig(), {}),
                       workers=1, progress=False)  # fmt: skip

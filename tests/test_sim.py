@@ -246,7 +246,7 @@ def test_ground_truth_tagger_names_visible_furniture():
 def test_oracle_succeeds_on_procedural_episodes():
     """The privileged oracle, through the real prompts, parser, state machine and clamps, reaches SR >= 0.9."""
     episodes = sim.procedural_episodes(12, seed=100)
-    from fastsmartway.cli import NavigatorFactory
+    from fastsmartway.factory import NavigatorFactory
 
     report = fsw.evaluate(episodes, sim.ProceduralEnvironment, NavigatorFactory("oracle", fsw.AgentConfig(), {}),
                           workers=2, progress=False)  # fmt: skip

@@ -9,7 +9,8 @@ from fastsmartway import InvalidInputError, OpenAIChat
 
 
 def test_streaming_is_chosen_by_flag_or_environment_and_robots_stream_by_default(monkeypatch):
-    from fastsmartway.cli import _openai_kwargs, _parser
+    from fastsmartway.cli import make_parser as _parser
+    from fastsmartway.cli.common import openai_kwargs as _openai_kwargs
 
     monkeypatch.delenv("FASTSMARTWAY_STREAM", raising=False)
     parse = _parser().parse_args

@@ -58,7 +58,8 @@ def test_a_paper_literal_run_asks_no_prediction_and_accepts_replies_without_one(
 
 
 def test_the_cli_reproduction_defaults_to_the_paper_literal_fpbr():
-    from fastsmartway.cli import _config, _parser
+    from fastsmartway.cli import make_parser as _parser
+    from fastsmartway.cli.common import agent_config as _config
 
     args = _parser().parse_args(["eval", "--dataset", "r2r-ce"])
     assert _config(args).fpbr_prediction is False
@@ -144,9 +145,9 @@ def test_open_navs_preset_skips_deduplication_and_takes_osr_at_decision_endpoint
 def test_the_cli_reproduction_measures_ndtw_with_fastdtw():
     import fastsmartway.cli as cli
 
-    args = cli._parser().parse_args(["eval", "--dataset", "r2r-ce"])
+    args = cli.make_parser().parse_args(["eval", "--dataset", "r2r-ce"])
     assert args.dtw is None  # resolved by the command: fastdtw for r2r-ce
-    assert cli._parser().parse_args(["eval", "--dtw", "exact"]).dtw == "exact"
+    assert cli.make_parser().parse_args(["eval", "--dtw", "exact"]).dtw == "exact"
 
 
 # -- Open-Nav's high-to-low action ------------------------------------------------------------
@@ -193,7 +194,8 @@ def test_the_documented_reproduction_command_parses_as_the_papers_protocol():
     import shlex
     from pathlib import Path
 
-    from fastsmartway.cli import _config, _parser
+    from fastsmartway.cli import make_parser as _parser
+    from fastsmartway.cli.common import agent_config as _config
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "habitat.md").read_text()
     command = next(c for c in re.findall(r"fastsmartway eval [^`]*?--max-cost-usd \d+", text))

@@ -152,15 +152,16 @@ def test_the_command_line_tagger_choices_fail_early(tmp_path, capsys):
 
 def test_the_demo_tags_with_ram(monkeypatch, tmp_path):
     from fastsmartway import cli
+    from fastsmartway.factory import ram_tagger
 
     ram_standin.install(monkeypatch)
-    cli._ram_tagger.cache_clear()
+    ram_tagger.cache_clear()
     weights = tmp_path / "ram_swin_large_14m.pth"
     weights.write_bytes(b"w")
     out = tmp_path / "demo"
     assert cli.main(["demo", "--tagger", "ram", "--ram-variant", "ram", "--ram-weights",
                      str(weights), "--out", str(out)]) == 0  # fmt: skip
-    cli._ram_tagger.cache_clear()
+    ram_tagger.cache_clear()
     traces = list(out.rglob("*.jsonl"))
     assert traces
     header = json.loads(traces[0].read_text().splitlines()[0])

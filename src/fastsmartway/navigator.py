@@ -102,6 +102,7 @@ class Navigator:
             call in progress to return after asking it to stop, before it sends Stop anyway.
         join_timeout_s: at the end of an episode, how long it waits for its background tasks
             (a tagging call, a look-ahead) to end; one still running is recorded.
+        owned: parts the navigator owns (a client made for it): ``close()`` closes each.
     """
 
     def __init__(
@@ -121,6 +122,7 @@ class Navigator:
         tagging_timeout_s: float | None = None,
         halt_timeout_s: float = 2.0,
         join_timeout_s: float = 1.0,
+        owned: Sequence[Any] = (),
     ) -> None:
         _check_injected(mllm=(mllm, "complete"), sensor=(sensor, "observe"),
                         robot=(robot, "execute"))  # fmt: skip
@@ -167,6 +169,7 @@ class Navigator:
         self._pending_tags: Task[Tagged] | Tagged | None = None
         self._tags_started = 0.0
         self._memory: list[ObstacleScan] = []
+        self._owned = tuple(owned)
 
     # -- episode control -----------------------------------------------------------
 
@@ -278,12 +281,23 @@ class Navigator:
 
     def close(self) -> None:
         """End an unfinished episode (the robot halted and stopped, its background work
-        joined) and close its trace, if any (an unfinished episode's trace stays readable)."""
+        joined), close its trace, if any (an unfinished episode's trace stays readable), and
+        close the parts the navigator owns (``owned``; each is closed once, even when another
+        fails, whose error is then raised)."""
         try:
             if self._scope is not None:
                 self._close_episode([])
         finally:
             self._close_trace()
+            owned, self._owned = self._owned, ()
+            errors = []
+            for part in owned:
+                try:
+                    part.close()
+                except Exception as err:  # raised below, once every part was closed
+                    errors.append(err)
+            if errors:
+                raise errors[0]
 
     def __enter__(self) -> Navigator:
         return self

@@ -126,7 +126,7 @@ def _trace_path(trace_dir: str | None, episode: Episode, run: int) -> Path | Non
     return path
 
 
-class _Walk:
+class EpisodeWalk:
     """One episode's walk: the positions after each step and the navigator's records, kept
     as they come so that a run that fails half-way still reports what it spent."""
 
@@ -144,8 +144,14 @@ class _Walk:
         self.endpoints: list[Vec3] = []  # where each step ended (the dense path replaces
         # ``positions`` at the end; these stay)
 
-    def run(self, episode: Episode, trace: Path | None) -> EpisodeResult:
-        """Step the navigator to the episode's end, asking the budget before each model call.
+    def run(
+        self,
+        episode: Episode,
+        trace: Path | None,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> EpisodeResult:
+        """Step the navigator to the episode's end, asking the budget before each model call;
+        ``on_step`` sees each record as it comes (the demo prints it).
 
         Raises:
             CapReachedError: the next call would pass the spending cap (at a step boundary).
@@ -161,6 +167,8 @@ class _Walk:
                         f"model call (step {len(navigator.records)}); resume with a higher cap"
                     )
                 record = navigator.step()
+                if on_step is not None:
+                    on_step(record)
                 if budget is not None:  # the decision's and the tagger's tokens alike
                     spent = sum_usage([record.usage, record.tagging_usage])
                     budget.spend(self.key, cost_usd(spent, record.model, self.prices) or 0.0)
@@ -174,7 +182,7 @@ class _Walk:
         return navigator.result()
 
 
-def _write_map(trace: Path, episode: Episode, env: Environment, walk: _Walk) -> None:
+def _write_map(trace: Path, episode: Episode, env: Environment, walk: EpisodeWalk) -> None:
     """Beside the trace, the episode's map (``<trace stem>.map.npz``): the episode, the path
     taken, and the environment's top-down view when it has one; a view that fails leaves the
     map without it and the map says why (the run's score never depends on its map)."""
@@ -255,11 +263,11 @@ def run_episode(
     trace = _trace_path(trace_dir, episode, run)
     if trace is not None:
         base["trace"] = f"{trace.parent.name}/{trace.name}"
-    walk: _Walk | None = None
+    walk: EpisodeWalk | None = None
     try:
         env = make_environment()
         env.reset(episode)
-        walk = _Walk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
+        walk = EpisodeWalk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
         result = walk.run(episode, trace)
         if trace is not None and trace.is_file():
             _write_map(trace, episode, env, walk)
