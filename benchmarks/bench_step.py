@@ -99,9 +99,9 @@ def tags_beside(steps: int) -> None:
         server = DelayedServer(_decisions(steps), decide_s=3.0, tag_s=2.0)
         try:
             with fsw.OpenAIChat("bench", base_url=server.url) as chat:
-                config = fsw.AgentConfig(tagging=mode, obstacle_memory_steps=0)
+                config = fsw.AgentConfig(obstacle_memory_steps=0)
                 nav = fsw.Navigator(chat, Views(), RecordingRobot(), config=config,
-                                    tagger=fsw.MLLMTagger(chat))  # fmt: skip
+                                    tagger=fsw.MLLMTagger(chat), tagging=mode)  # fmt: skip
                 start = time.perf_counter()
                 result = nav.run("Walk down the hallway and stop by the refrigerator.")
                 wall = time.perf_counter() - start
@@ -134,8 +134,9 @@ def perception_beside(steps: int, motion_s: float) -> None:
         server = bl.Server(_decisions(steps), 0.6, 70.0)
         try:
             with fsw.OpenAIChat("bench", base_url=server.url, stream=True) as chat:
-                config = fsw.AgentConfig(look_ahead=ahead, obstacle_memory_steps=0)
-                nav = fsw.Navigator(chat, Views(1.0), TimedRobot(motion_s), config=config)
+                config = fsw.AgentConfig(obstacle_memory_steps=0)
+                nav = fsw.Navigator(chat, Views(1.0), TimedRobot(motion_s), config=config,
+                                    look_ahead=ahead)  # fmt: skip
                 start = time.perf_counter()
                 result = nav.run("Walk down the hallway and stop by the refrigerator.")
                 walls[ahead] = time.perf_counter() - start

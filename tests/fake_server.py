@@ -73,6 +73,7 @@ class FakeServer:
                     server.requests.append(
                         {
                             "path": parts.path,
+                            "target": self.path,  # absolute-form through a proxy
                             "query": parse_qs(parts.query),
                             "headers": dict(self.headers.items()),
                             "body": json.loads(raw) if raw else None,

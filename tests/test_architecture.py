@@ -29,6 +29,7 @@ RANKS: dict[str, int] = {
     "render": 10,
     "protocols": 11,
     "agent": 12,
+    "scheduling": 12,
     "records": 13,
     "images": 14,
     "wire": 15,
@@ -36,10 +37,12 @@ RANKS: dict[str, int] = {
     "hardware": 16,
     "perception": 16,
     "acting": 16,
+    "recording": 16,
     "asking": 16,
     "early": 16,
     "navigator": 16,
     "client": 16,
+    "sse": 16,
     "deadline": 16,
     "tagger": 16,
     "replay": 16,
@@ -201,3 +204,30 @@ def test_the_private_import_check_sees_one(tmp_path):
         assert _private_imports() == ["clearance imports describe._kernel_input"]
     finally:
         globals()["PACKAGE"] = Path(fastsmartway.__file__).resolve().parent
+
+
+def _sizes() -> tuple[list[tuple[int, str]], list[tuple[int, str]], list[tuple[int, str]]]:
+    modules, classes, functions = [], [], []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        text = path.read_text(encoding="utf-8")
+        name = _module_name(path)
+        modules.append((text.count("\n"), name))
+        for node in ast.walk(ast.parse(text)):
+            size = (
+                (node.end_lineno or node.lineno) - node.lineno + 1 if hasattr(node, "lineno") else 0
+            )
+            if isinstance(node, ast.ClassDef):
+                classes.append((size, f"{name}.{node.name}"))
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                functions.append((size, f"{name}.{node.name}"))
+    return modules, classes, functions
+
+
+def test_rooms_a_maintainer_can_hold_in_their_head():
+    """No module over 600 lines, no class over 400, no function over 80 and at most five over 60
+    (docs/architecture.md, "Sizes")."""
+    modules, classes, functions = _sizes()
+    assert [m for m in modules if m[0] > 600] == []
+    assert [c for c in classes if c[0] > 400] == []
+    assert [f for f in functions if f[0] > 80] == []
+    assert len([f for f in functions if f[0] > 60]) <= 5, sorted(f for f in functions if f[0] > 60)

@@ -99,9 +99,9 @@ def test_a_blocking_tagger_never_holds_a_step_past_the_deadline(tagging):
     and slack, says it went on without tags; the tagger never runs twice at once; the episode
     takes far less than its taggings would."""
     tagger = BlockingTagger(3.0)
-    config = AgentConfig(tagging=tagging, obstacle_memory_steps=0)
+    config = AgentConfig(obstacle_memory_steps=0)
     nav = Navigator(ScriptedMLLM(SCRIPT), Views(), RecordingRobot(), tagger=tagger, config=config,
-                    decision_timeout_s=0.5, join_timeout_s=0.1)  # fmt: skip
+                    decision_timeout_s=0.5, join_timeout_s=0.1, tagging=tagging)  # fmt: skip
     nav.reset("Go to the door.")
     start = time.perf_counter()
     walls = []
@@ -256,7 +256,7 @@ def test_free_text_mode_never_acts_on_a_draft_object():
     text = json.dumps(draft)[:-1] + ", }" + "\nCorrection:\n" + replies.step("E", 2, 0.0)
     robot = RecordingRobot()
     nav = Navigator(StreamingFake([replies.initial(1, 0.5), text]), FixedSensor(FRONTAL), robot,
-                    config=AgentConfig(structured_output=False, obstacle_memory_steps=0))  # fmt: skip
+                    config=AgentConfig(obstacle_memory_steps=0), structured_output=False)  # fmt: skip
     nav.reset("Walk to the kitchen.")
     nav.step()
     record = nav.step()

@@ -389,3 +389,36 @@ def test_the_total_deadline_holds_in_the_header_phase(stream):
             with pytest.raises(MLLMTimeoutError, match="preflight"):
                 chat.preflight()
             assert time.perf_counter() - start < 4.0
+
+
+def test_the_clients_own_transport_goes_through_an_environment_proxy(monkeypatch):
+    """HTTP_PROXY is honoured by the deadline transport (built from public constructors): the
+    request reaches the proxy in absolute form; NO_PROXY sends it direct."""
+    from fake_server import FakeServer, completion
+    from fastsmartway import Message, OpenAIChat, Prompt, TextPart
+
+    prompt = Prompt((Message("user", (TextPart("hi"),)),))
+    with FakeServer([("json", 200, completion("{}"), {})] * 2) as proxy:
+        monkeypatch.setenv("HTTP_PROXY", proxy.url.rsplit("/v1", 1)[0])
+        monkeypatch.delenv("NO_PROXY", raising=False)
+        monkeypatch.delenv("no_proxy", raising=False)
+        with OpenAIChat("m", base_url="http://llm.invalid/v1", api_key="k") as chat:
+            assert chat.complete(prompt).text == "{}"
+        assert proxy.requests[-1]["target"] == "http://llm.invalid/v1/chat/completions"
+        monkeypatch.setenv("NO_PROXY", "127.0.0.1")
+        with OpenAIChat("m", base_url=proxy.url, api_key="k") as chat:
+            assert chat.complete(prompt).text == "{}"
+        assert proxy.requests[-1]["target"] == "/v1/chat/completions"
+
+
+def test_a_callers_http_client_is_used_as_it_is():
+    """An http_client passed in keeps its own transport (nothing private is written on it)."""
+    import httpx
+
+    from fastsmartway import OpenAIChat
+
+    transport = httpx.MockTransport(lambda request: httpx.Response(200, json={}))
+    with httpx.Client(transport=transport) as mine:
+        chat = OpenAIChat("m", base_url="http://127.0.0.1:9/v1", http_client=mine)
+        assert chat._http is mine
+        assert mine._transport is transport

@@ -232,8 +232,9 @@ def _fakes(trigger, tagging="beside", stream=True, clock=None, tagging_timeout_s
     mllm = StreamingFake(SCRIPT, trigger)
     if not stream:
         mllm.streaming = False
-    config = AgentConfig(tagging=tagging, obstacle_memory_steps=0)
+    config = AgentConfig(obstacle_memory_steps=0)
     nav = BetweenSteps(mllm, sensor, robot, tagger=TimedTagger(timeline, trigger), config=config,
+                       tagging=tagging,
                        clock=clock or time.perf_counter,
                        decision_timeout_s=None if stream else 5.0,
                        tagging_timeout_s=tagging_timeout_s)  # fmt: skip
@@ -437,9 +438,9 @@ def test_the_stretch_stops_within_its_braking_distance_after_an_interrupt(mode, 
     recorded = RecordedStretch(stretch, timeline, trigger)
     mllm = StreamingFake(SCRIPT, trigger)
     mllm.streaming = stream
-    config = AgentConfig(tagging="beside", obstacle_memory_steps=0, max_step_m=3.0)
+    config = AgentConfig(obstacle_memory_steps=0, max_step_m=3.0)
     nav = Navigator(mllm, recorded, recorded, tagger=TimedTagger(timeline, trigger),
-                    config=config)  # fmt: skip
+                    config=config, tagging="beside")  # fmt: skip
     body.start_watch(mode, value)
     try:
         raised = _run_interrupted(nav)

@@ -75,6 +75,7 @@ PUBLIC = [
     "RetryPolicy",
     "Robot",
     "RobotError",
+    "Scheduling",
     "Sensor",
     "ServerError",
     "SimulatorError",

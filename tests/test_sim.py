@@ -261,13 +261,13 @@ def test_random_baseline_answers_every_phase_validly():
     world = sim.Simulator(scene)
     episode = sim.generate_episode(scene, 5, grid=world.grid)
     world.reset(episode)
-    for config in (
-        fsw.AgentConfig(),
-        fsw.AgentConfig(fpbr=False, disambiguation=False, structured_output=False),
+    for config, structured in (
+        (fsw.AgentConfig(), True),
+        (fsw.AgentConfig(fpbr=False, disambiguation=False), False),
     ):
         world.reset(episode)
-        result = fsw.Navigator(sim.RandomMLLM(seed=1), world, world, config=config).run(
-            episode.instruction
-        )
+        nav = fsw.Navigator(sim.RandomMLLM(seed=1), world, world, config=config,
+                            structured_output=structured)  # fmt: skip
+        result = nav.run(episode.instruction)
         assert all(r.failure is None for r in result.records)
         assert all(not r.problems for r in result.records)

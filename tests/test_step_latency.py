@@ -113,8 +113,9 @@ def test_tags_beside_the_decision_overlap_it_and_feed_the_next_step():
     from fastsmartway.testing import RecordingRobot
 
     mllm = _SlowMLLM(_script(), 0.3)
-    config = AgentConfig(tagging="beside", obstacle_memory_steps=0)
-    nav = Navigator(mllm, _sensor(), RecordingRobot(), tagger=_SlowTagger(0.3), config=config)
+    config = AgentConfig(obstacle_memory_steps=0)
+    nav = Navigator(mllm, _sensor(), RecordingRobot(), tagger=_SlowTagger(0.3), config=config,
+                    tagging="beside")  # fmt: skip
     nav.reset("Go to the door.")
     walls = []
     while not nav.done:
@@ -138,9 +139,9 @@ def test_a_failed_tagging_beside_the_decision_is_recorded_and_the_episode_goes_o
     from fastsmartway import AgentConfig, Navigator
     from fastsmartway.testing import RecordingRobot, ScriptedMLLM
 
-    config = AgentConfig(tagging="beside", obstacle_memory_steps=0)
+    config = AgentConfig(obstacle_memory_steps=0)
     nav = Navigator(ScriptedMLLM(_script()), _sensor(), RecordingRobot(),
-                    tagger=_SlowTagger(0.0, fail=True), config=config)  # fmt: skip
+                    tagger=_SlowTagger(0.0, fail=True), config=config, tagging="beside")  # fmt: skip
     result = nav.run("Go to the door.")
     assert result.stop_called
     assert any("tagging failed" in n and "server is down" in n for n in result.records[0].notes)
@@ -158,11 +159,11 @@ def test_the_last_steps_tagging_is_waited_for_within_the_join_bound_and_never_ov
     from fastsmartway import AgentConfig, Navigator
     from fastsmartway.testing import RecordingRobot, ScriptedMLLM
 
-    config = AgentConfig(tagging="beside", obstacle_memory_steps=0)
+    config = AgentConfig(obstacle_memory_steps=0)
     tagger = _OverlapTagger(0.0)
     script = [replies.initial(1, 1.0), replies.step("E")] * 2
     nav = Navigator(ScriptedMLLM(script), _sensor(), RecordingRobot(), tagger=tagger,
-                    config=config, join_timeout_s=0.2)  # fmt: skip
+                    config=config, join_timeout_s=0.2, tagging="beside")  # fmt: skip
     nav.reset("Go.")
     nav.step()
     tagger.delay_s = 1.5
@@ -293,8 +294,8 @@ def _streaming_run(look_ahead, sensor, robot):
 
     # ~0.4 s of stream after the action keys (the history), 0.1 s of motion, 0.2 s of capture
     mllm = StreamingFake(_script(), delay_s=0.01)
-    config = AgentConfig(look_ahead=look_ahead, obstacle_memory_steps=0)
-    nav = Navigator(mllm, sensor, robot, config=config)
+    config = AgentConfig(obstacle_memory_steps=0)
+    nav = Navigator(mllm, sensor, robot, config=config, look_ahead=look_ahead)
     start = time.perf_counter()
     result = nav.run("Go to the door.")
     nav.close()

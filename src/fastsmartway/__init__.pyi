@@ -158,6 +158,9 @@ from .replay import (
     RecordingMLLM as RecordingMLLM,
     ReplayMLLM as ReplayMLLM,
 )
+from .scheduling import (
+    Scheduling as Scheduling,
+)
 from .tagger import (
     MLLMTagger as MLLMTagger,
 )

@@ -19,10 +19,11 @@ from .camera import wrap_deg
 from .clearance import ObstacleScan, corridor_clearance
 from .decisions import StepDecision, UpdatedHistory
 from .describe import DescriberConfig, SpatialDescription
-from .errors import InvalidInputError
+from .errors import Ending, InvalidInputError
 from .phases import PHASES, Decision, Phase, ReplyRules, spec_of
 from .protocols import Command, Move, Stop
 from .render import DisambiguationContext, InitialContext, Observation, StepContext
+from .scheduling import Scheduling
 
 __all__ = [
     "AgentConfig",
@@ -84,18 +85,9 @@ class AgentConfig:
             Safe Distance is executed as answered, turns beyond the views'
             coverage move too, and only the environment's own collision
             handling limits motion. **Never use "paper" on a real robot.**
-        structured_output: pass the decision's JSON Schema to the MLLM.
         max_observed_objects: most recent object names carried in the prompt.
-        tagging: ``"inline"`` (the default): a step's views are tagged before its prompt,
-            which shows each image's objects (the paper's O^(3)); ``"beside"``: the tagger
-            runs concurrently with the decision call, the prompt's images carry no objects of
-            their own and the step's tags join the observed objects the next step shows
-            (docs/latency.md). Only the step wall time changes when the tagger is slower
-            than nothing; what the model sees changes as said.
-        look_ahead: with early action (a streaming MLLM), the next frontal step's
-            perception (capture, describe, tag) starts as soon as the motion has ended,
-            while the reply is still streaming; the next prompt is rendered when the reply
-            has ended (docs/latency.md). Off: perception starts with the next ``step()``.
+        (How the navigator schedules its work, structured output, tagging beside the
+        decision and the look-ahead among it, is :class:`~fastsmartway.Scheduling`.)
     """
 
     describer: DescriberConfig = field(default_factory=DescriberConfig)
@@ -117,18 +109,14 @@ class AgentConfig:
     options: str = OPTIONS
     reply_profile: str = "paper"
     motion_profile: str = "safe"
-    structured_output: bool = True
     max_observed_objects: int = 30
-    tagging: str = "inline"
-    look_ahead: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.describer, DescriberConfig):
             raise InvalidInputError(
                 f"AgentConfig.describer: expected a DescriberConfig, got {type(self.describer).__name__}"
             )
-        for name in ("fpbr", "fpbr_prediction", "disambiguation", "structured_output",
-                     "look_ahead"):  # fmt: skip
+        for name in ("fpbr", "fpbr_prediction", "disambiguation"):
             _checks.boolean(f"AgentConfig.{name}", getattr(self, name))
         for name, low in (
             ("max_steps", 1),
@@ -169,10 +157,6 @@ class AgentConfig:
             raise InvalidInputError(
                 f"AgentConfig.motion_profile: expected 'safe' or 'paper', got {self.motion_profile!r}"
             )
-        if self.tagging not in ("inline", "beside"):
-            raise InvalidInputError(
-                f"AgentConfig.tagging: expected 'inline' or 'beside', got {self.tagging!r}"
-            )
         if self.reply_profile not in ("paper", "lean"):
             raise InvalidInputError(
                 f"AgentConfig.reply_profile: expected 'paper' or 'lean', got {self.reply_profile!r}"
@@ -206,13 +190,16 @@ class AgentConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> AgentConfig:
-        """The settings :meth:`to_dict` wrote (a trace header's ``config``).
+        """The settings :meth:`to_dict` wrote (a trace header's ``config``); an older file's
+        scheduling settings in it (``structured_output``, ``tagging``, ``look_ahead``, now
+        :class:`~fastsmartway.Scheduling`'s) are left out.
 
         Raises:
             InvalidInputError: an unknown setting or a bad value.
         """
         if not isinstance(data, dict):
             raise InvalidInputError(f"config: expected a settings object, got {data!r:.80}")
+        data = Scheduling.split_legacy(data)[0]
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:
@@ -228,11 +215,14 @@ class AgentConfig:
 @dataclass(frozen=True, slots=True)
 class Failure:
     """A step whose decision could not be had: ``kind`` is ``"mllm"`` or ``"parse"``;
-    ``error_type`` names the exception's class when an exception caused it."""
+    ``error_type`` names the exception's class when an exception caused it; ``ended_by`` says
+    whose failure it is (``errors.ending_of`` of the exception, decided when it was caught;
+    an unusable reply is the agent's), should it end the episode."""
 
     kind: str
     message: str
     error_type: str | None = None
+    ended_by: Ending = "agent"
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,7 +13,7 @@ from typing import Any
 
 from .agent import Failure
 from .chat import Prompt
-from .errors import DecisionParseError, DecisionTimeoutError
+from .errors import DecisionParseError, DecisionTimeoutError, ending_of
 from .phases import Decision
 from .protocols import MLLM, Completion, Usage
 from .reader import ReplyReader
@@ -119,42 +119,50 @@ def ask(
     for _attempt in range(attempts):
         remaining = None if deadline is None else max(0.0, deadline - clock())
         t = clock()
-        try:  # the first attempt may be a whole reply already had
-            completion = first or complete_within(mllm, current, schema, remaining, scope)
-            first = None
-        except Exception as err:  # recorded as a failed step, never swallowed
-            outcome = Failure("mllm", error_text(err), type(err).__name__)
+        got = _call(mllm, current, schema, remaining, scope, first)
+        first, inference = None, inference + clock() - t
+        if isinstance(got, Failure):
+            outcome = got
             break
-        finally:
-            inference += clock() - t
-        if not isinstance(completion, Completion):
-            outcome = Failure("mllm", f"the MLLM returned {type(completion).__name__}, "
-                              "not a Completion", "TypeError")  # fmt: skip
-            break
-        replies.append(completion.text)
-        model = completion.model or model
-        usages.append(completion.usage)
-        notes.extend(completion.notes)
+        replies.append(got.text)
+        model = got.model or model
+        usages.append(got.usage)
+        notes.extend(got.notes)
         t = clock()
         try:
-            outcome = parse(completion.text)
+            outcome = parse(got.text)
             break
         except DecisionParseError as err:
             problems.append(tuple(err.problems))
             outcome = Failure("parse", "; ".join(err.problems))
-            current = reask(current, completion.text, err)
+            current = reask(current, got.text, err)
         finally:
             parsing += clock() - t
     return Answer(
-        outcome=_final(outcome, len(replies)),
-        replies=tuple(replies),
-        problems=tuple(problems),
-        usage=sum_usage(usages),
-        model=model,
-        inference_s=inference,
-        parse_s=parsing,
+        outcome=_final(outcome, len(replies)), replies=tuple(replies), problems=tuple(problems),
+        usage=sum_usage(usages), model=model, inference_s=inference, parse_s=parsing,
         notes=tuple(notes),
-    )
+    )  # fmt: skip
+
+
+def _call(
+    mllm: MLLM,
+    prompt: Prompt,
+    schema: dict[str, Any] | None,
+    remaining_s: float | None,
+    scope: TaskScope | None,
+    first: Completion | None,
+) -> Completion | Failure:
+    """One attempt's reply (``first`` when already had, a streamed one), or the failure that
+    ends the asking, classified by type where it is caught (``errors.ending_of``)."""
+    try:
+        completion = first or complete_within(mllm, prompt, schema, remaining_s, scope)
+    except Exception as err:  # recorded as a failed step, never swallowed
+        return Failure("mllm", error_text(err), type(err).__name__, ending_of(err))
+    if not isinstance(completion, Completion):
+        return Failure("mllm", f"the MLLM returned {type(completion).__name__}, not a Completion",
+                       "TypeError", "infrastructure")  # fmt: skip
+    return completion
 
 
 def _final(outcome: Decision | Failure, attempts: int) -> Decision | Failure:
@@ -163,6 +171,18 @@ def _final(outcome: Decision | Failure, attempts: int) -> Decision | Failure:
         message = f"no usable reply after {attempts} attempts; last problems: {outcome.message}"
         return Failure("parse", message)
     return outcome
+
+
+def _action_of(reader: ReplyReader) -> tuple[Decision | None, bool]:
+    """The reply's action once its keys are whole and valid; (None, True) when they are whole
+    and invalid (the whole reply is then judged as usual), (None, False) until then."""
+    if not reader.action_complete:
+        return None, False
+    try:
+        decision = reader.action()
+    except DecisionParseError:
+        return None, True
+    return decision, decision is None
 
 
 def _close(stream: Any) -> None:
@@ -236,14 +256,9 @@ def stream_reply(
             reader.feed(delta if isinstance(delta, str) else "")
             if on_action is None or early is not None or early_failed:
                 continue
-            if not reader.action_complete:
+            decision, early_failed = _action_of(reader)
+            if decision is None:
                 continue
-            try:
-                decision = reader.action()
-            except DecisionParseError:
-                early_failed = True  # judged with the whole reply, as usual
-                continue
-            assert decision is not None
             action_at = clock() - start
             early = decision
             try:

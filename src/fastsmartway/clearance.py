@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +33,7 @@ __all__ = [
     "merge_scans",
     "obstacles_of",
     "remember_obstacles",
+    "remembered",
     "scan_obstacles",
     "warm_clearance",
 ]
@@ -140,6 +141,13 @@ def obstacles_of(scan: ViewsScan) -> ObstacleScan:
         scan.column_spacing_deg,
         scan.config.max_range_m,
     )
+
+
+def remembered(scans: Sequence[ObstacleScan], motion: Any, keep: int) -> list[ObstacleScan]:
+    """The first ``keep`` of ``scans`` (newest first), moved into the robot's frame after
+    ``motion`` (a :class:`~fastsmartway.MotionResult`, or None when nothing moved)."""
+    turned, moved = (0.0, 0.0) if motion is None else (motion.turned_deg, motion.moved_m)
+    return [remember_obstacles(scan, turned, moved) for scan in list(scans)[:keep]]
 
 
 def remember_obstacles(

@@ -10,22 +10,20 @@ server's body that reaches an exception is redacted.
 from __future__ import annotations
 
 import base64
-import contextlib
 import logging
 import os
 import random
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 
 from . import _checks, deadline, wire
 from .chat import Prompt
 from .errors import (
-    BadResponseError,
     InvalidInputError,
     MLLMConnectionError,
     MLLMError,
@@ -36,11 +34,14 @@ from .errors import (
     ServerError,
 )
 from .protocols import Completion, Usage
+from .sse import DeadlinePassedError, SSEStream, deadline_errors, read_body
 from .wire import Detail, Redactor, RequestSettings, ResponseFormat
 
 __all__ = ["ENVIRONMENT", "OpenAIChat", "RetryPolicy"]
 
 log = logging.getLogger("fastsmartway.client")
+
+_T = TypeVar("_T")
 
 ENVIRONMENT = {
     "FASTSMARTWAY_MODEL": "model name (for Azure: the deployment name)",
@@ -61,137 +62,6 @@ ENVIRONMENT = {
 DEFAULT_AZURE_API_VERSION = "2024-10-21"
 
 
-class _SSEStream:
-    """An open streaming response: iterate for text deltas (server-sent events, decoded and
-    judged by :mod:`fastsmartway.wire`)."""
-
-    def __init__(
-        self,
-        manager: Any,
-        response: httpx.Response,
-        deadline: float,
-        settings: RequestSettings,
-        redact: Redactor,
-        url: str,
-        limits: tuple[float, int],
-        on_finished: Callable[[Completion], Any],
-    ) -> None:
-        self._manager = manager
-        self._response = response
-        self._deadline = deadline
-        self._settings = settings
-        self._redact = redact
-        self._url = url
-        self._timeout_s, self._max_bytes = limits
-        self._on_finished = on_finished
-        self._parts: list[str] = []
-        self._completion: Completion | None = None
-        self._started = False
-        self._closed = False
-
-    def __iter__(self) -> Iterator[str]:
-        if self._started:
-            raise MLLMError("a reply stream can be iterated once")
-        self._started = True
-        last = wire.StreamEvent()
-        model: str | None = None
-        usage: Usage | None = None
-        finish: str | None = None
-        usage_note: str | None = None
-        try:
-            for event in self._events():
-                model, usage = event.model or model, event.usage or usage
-                usage_note = event.usage_problem or usage_note
-                finish = event.finish or finish
-                last = event
-                if event.done:
-                    break
-                if event.text:
-                    self._parts.append(event.text)
-                    yield event.text
-        except httpx.TimeoutException as err:
-            if time.monotonic() >= self._deadline:
-                raise MLLMTimeoutError(
-                    f"the stream from {self._url} took longer than timeout_s={self._timeout_s:g} "
-                    f"s, after {len(''.join(self._parts))} characters"
-                ) from None
-            raise MLLMTimeoutError(
-                f"the stream from {self._url} stalled after {len(''.join(self._parts))} "
-                f"characters ({type(err).__name__})"
-            ) from None
-        except httpx.TransportError as err:
-            raise MLLMConnectionError(
-                f"the stream from {self._url} was cut off after "
-                f"{len(''.join(self._parts))} characters ({type(err).__name__})"
-            ) from None
-        finally:
-            self.close()
-        if not last.done and finish is None:
-            raise MLLMConnectionError(
-                f"the stream from {self._url} ended without finishing, after "
-                f"{len(''.join(self._parts))} characters"
-            )
-        self._completion = wire.stream_completion(
-            "".join(self._parts), model, usage, finish, self._settings, self._redact, usage_note
-        )
-        self._on_finished(self._completion)
-
-    def _lines(self) -> Iterator[str]:
-        """The stream's lines, checked against the deadline and the byte limit on every chunk
-        read (a server trickling bytes without a newline, or sending one 400 MB line, is
-        stopped before the line is assembled)."""
-        pending: list[str] = []
-        size = 0
-        chunks = self._response.iter_text()
-        while True:
-            with deadline.reads_until(self._deadline):  # every read, in whichever thread
-                chunk = next(chunks, None)
-            if chunk is None:
-                break
-            if time.monotonic() > self._deadline:
-                raise MLLMTimeoutError(
-                    f"the stream from {self._url} took longer than timeout_s={self._timeout_s:g} s"
-                )
-            size += len(chunk)
-            if size > self._max_bytes:
-                raise BadResponseError(
-                    f"the stream from {self._url} is over max_response_bytes={self._max_bytes}; "
-                    "read no further"
-                )
-            parts = chunk.split("\n")
-            pending.append(parts[0])
-            if len(parts) == 1:
-                continue  # no line end yet: the piece waits (each character is looked at once)
-            yield "".join(pending).rstrip("\r")
-            for line in parts[1:-1]:
-                yield line.rstrip("\r")
-            pending = [parts[-1]]
-        if "".join(pending):
-            yield "".join(pending).rstrip("\r")
-
-    def _events(self) -> Iterator[wire.StreamEvent]:
-        decoder = wire.SSEDecoder()
-        for line in self._lines():
-            data = decoder.line(line)
-            if data is not None:
-                yield wire.stream_event(data, self._url, self._redact)
-        data = decoder.end()
-        if data is not None:
-            yield wire.stream_event(data, self._url, self._redact)
-
-    @property
-    def completion(self) -> Completion:
-        """The whole reply, once the iteration has ended."""
-        if self._completion is None:
-            raise MLLMError("the stream has not finished: iterate it to the end first")
-        return self._completion
-
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self._manager.__exit__(None, None, None)
-
-
 def _without_credentials(url: str) -> tuple[str, _Secret, tuple[str, ...]]:
     """``url`` without ``user:password@`` (and its trailing slash), the HTTP Basic credentials
     it carried, and the strings to redact. URL credentials are sent as a header, never kept in
@@ -209,19 +79,6 @@ def _without_credentials(url: str) -> tuple[str, _Secret, tuple[str, ...]]:
     return bare, _Secret(basic), tuple(x for x in (password, user) if x)
 
 
-@contextlib.contextmanager
-def _deadline_errors(until: float) -> Iterator[None]:
-    """Socket operations within the block end by ``until``; a timeout after it is the total
-    deadline's (``_DeadlineError``), one before it a per-operation timeout."""
-    try:
-        with deadline.reads_until(until):
-            yield
-    except httpx.TimeoutException:
-        if time.monotonic() >= until:
-            raise _DeadlineError from None
-        raise
-
-
 def _switch(variable: str, raw: str) -> bool:
     """An on/off environment variable."""
     value = raw.strip().lower()
@@ -232,8 +89,55 @@ def _switch(variable: str, raw: str) -> bool:
     raise InvalidInputError(f"{variable}: expected 1/true/on or 0/false/off, got {raw!r}")
 
 
-class _DeadlineError(Exception):
-    """Internal: the request's total deadline passed while reading the response."""
+def _env_settings(env: Mapping[str, str]) -> dict[str, Any]:
+    """The client's keyword arguments the environment sets (:data:`ENVIRONMENT`), the model
+    included when ``FASTSMARTWAY_MODEL`` names one.
+
+    Raises:
+        InvalidInputError: a malformed number or switch.
+    """
+    kwargs: dict[str, Any] = {}
+    if env.get("AZURE_OPENAI_ENDPOINT"):
+        kwargs.update(
+            azure=True,
+            base_url=env["AZURE_OPENAI_ENDPOINT"],
+            api_key=env.get("AZURE_OPENAI_API_KEY") or env.get("OPENAI_API_KEY"),
+            api_version=env.get("OPENAI_API_VERSION", DEFAULT_AZURE_API_VERSION),
+        )
+    else:
+        if env.get("OPENAI_BASE_URL"):
+            kwargs["base_url"] = env["OPENAI_BASE_URL"]
+        if env.get("OPENAI_API_KEY"):
+            kwargs["api_key"] = env["OPENAI_API_KEY"]
+    for variable, name, kind in (
+        ("FASTSMARTWAY_RESPONSE_FORMAT", "response_format", str),
+        ("FASTSMARTWAY_IMAGE_DETAIL", "detail", str),
+        ("FASTSMARTWAY_MAX_TOKENS", "max_tokens", int),
+        ("FASTSMARTWAY_TIMEOUT_S", "timeout_s", float),
+    ):
+        if env.get(variable):
+            try:
+                kwargs[name] = kind(env[variable])
+            except ValueError as err:
+                raise InvalidInputError(
+                    f"{variable}: expected a {kind.__name__}, got {env[variable]!r}"
+                ) from err
+    if env.get("FASTSMARTWAY_MAX_RETRIES"):
+        raw = env["FASTSMARTWAY_MAX_RETRIES"]
+        try:
+            retries = int(raw)
+        except ValueError:
+            retries = -1
+        if retries < 0:
+            raise InvalidInputError(
+                f"FASTSMARTWAY_MAX_RETRIES: expected a whole number of retries >= 0, got {raw!r}"
+            )
+        kwargs["retry"] = RetryPolicy(max_retries=retries)
+    if env.get("FASTSMARTWAY_STREAM"):
+        kwargs["stream"] = _switch("FASTSMARTWAY_STREAM", env["FASTSMARTWAY_STREAM"])
+    if env.get("FASTSMARTWAY_MODEL"):
+        kwargs["model"] = env["FASTSMARTWAY_MODEL"]
+    return kwargs
 
 
 class _Secret:
@@ -374,9 +278,9 @@ class OpenAIChat:
         self.timeout_s = float(timeout_s)
         self.max_response_bytes = max_response_bytes
         self._owns_client = http_client is None
-        self._http = httpx.Client(timeout=self._timeout) if http_client is None else http_client
-        if not deadline.install(self._http):  # docs/failures.md, "Deadlines"
-            log.debug("a transport of the http client takes no deadline: checked per chunk only")
+        # docs/failures.md, "Deadlines": the client's own transport holds the total deadline on
+        # every socket operation; a caller's client keeps its own timeouts and the chunk checks
+        self._http = deadline.deadline_client(self._timeout) if http_client is None else http_client
         self._sleep = sleep
         self._rng = rng if rng is not None else random.Random()
         self.streaming = bool(stream)
@@ -408,51 +312,13 @@ class OpenAIChat:
         Raises:
             InvalidInputError: no model named, or a malformed number.
         """
-        env = os.environ if environ is None else environ
-        kwargs: dict[str, Any] = {}
-        if env.get("AZURE_OPENAI_ENDPOINT"):
-            kwargs.update(
-                azure=True,
-                base_url=env["AZURE_OPENAI_ENDPOINT"],
-                api_key=env.get("AZURE_OPENAI_API_KEY") or env.get("OPENAI_API_KEY"),
-                api_version=env.get("OPENAI_API_VERSION", DEFAULT_AZURE_API_VERSION),
-            )
-        else:
-            if env.get("OPENAI_BASE_URL"):
-                kwargs["base_url"] = env["OPENAI_BASE_URL"]
-            if env.get("OPENAI_API_KEY"):
-                kwargs["api_key"] = env["OPENAI_API_KEY"]
-        for variable, name, kind in (
-            ("FASTSMARTWAY_RESPONSE_FORMAT", "response_format", str),
-            ("FASTSMARTWAY_IMAGE_DETAIL", "detail", str),
-            ("FASTSMARTWAY_MAX_TOKENS", "max_tokens", int),
-            ("FASTSMARTWAY_TIMEOUT_S", "timeout_s", float),
-        ):
-            if env.get(variable):
-                try:
-                    kwargs[name] = kind(env[variable])
-                except ValueError as err:
-                    raise InvalidInputError(
-                        f"{variable}: expected a {kind.__name__}, got {env[variable]!r}"
-                    ) from err
-        if env.get("FASTSMARTWAY_MAX_RETRIES"):
-            raw = env["FASTSMARTWAY_MAX_RETRIES"]
-            try:
-                retries = int(raw)
-            except ValueError:
-                retries = -1
-            if retries < 0:
-                raise InvalidInputError(
-                    f"FASTSMARTWAY_MAX_RETRIES: expected a whole number of retries >= 0, got {raw!r}"
-                )
-            kwargs["retry"] = RetryPolicy(max_retries=retries)
-        if env.get("FASTSMARTWAY_STREAM"):
-            kwargs["stream"] = _switch("FASTSMARTWAY_STREAM", env["FASTSMARTWAY_STREAM"])
-        model = overrides.pop("model", None) or env.get("FASTSMARTWAY_MODEL")
+        kwargs = _env_settings(os.environ if environ is None else environ)
+        model = overrides.pop("model", None) or kwargs.pop("model", None)
         if not model:
             raise InvalidInputError(
                 "FASTSMARTWAY_MODEL: expected the model (or Azure deployment) name, got nothing"
             )
+        kwargs.pop("model", None)
         kwargs.update(overrides)
         return cls(model, **kwargs)
 
@@ -489,22 +355,11 @@ class OpenAIChat:
 
     @property
     def url(self) -> str:
-        if self.azure:
-            return f"{self.base_url}/openai/deployments/{self.model}/chat/completions"
-        return f"{self.base_url}/chat/completions"
+        """The Chat Completions URL requests go to (``wire.chat_url``)."""
+        return wire.chat_url(self.base_url, self.settings)
 
     def _headers(self) -> dict[str, str]:
-        headers = {"Content-Type": "application/json"}
-        basic = self._basic.reveal()
-        if basic:
-            headers["Authorization"] = f"Basic {basic}"
-        key = self._key.reveal()
-        if key:
-            if self.azure:
-                headers["api-key"] = key
-            else:
-                headers["Authorization"] = f"Bearer {key}"
-        return headers
+        return wire.request_headers(self.azure, self._key.reveal(), self._basic.reveal())
 
     def messages(self, prompt: Prompt) -> list[dict[str, Any]]:
         """The ``messages`` array for ``prompt``: text parts and JPEG data-URL image parts."""
@@ -533,14 +388,13 @@ class OpenAIChat:
                 pass
             return reply.completion
         body = self.request_body(prompt, response_schema)
-        completion: Completion = self._with_retries(lambda: self._post(body))
-        return completion
+        return self._with_retries(lambda: self._post(body))
 
-    def _with_retries(self, send: Callable[[], tuple[httpx.Response, Any]]) -> Any:
+    def _with_retries(self, send: Callable[[], tuple[httpx.Response, str, _T | None]]) -> _T:
         """Call ``send`` (one request) until it succeeds, retrying what the policy retries.
 
-        ``send`` returns the response and its payload: the body text, or an
-        open stream for a successful streaming request.
+        ``send`` returns the response, the body's text (what an error status is judged by) and
+        what the request gave when it succeeded: the completion, or the open stream.
         """
         attempts = self.retry.max_retries + 1
         last: MLLMError | None = None
@@ -548,8 +402,8 @@ class OpenAIChat:
             with self._lock:
                 self._requests += 1
             try:
-                response, payload = send()
-            except _DeadlineError:
+                response, raw, value = send()
+            except DeadlinePassedError:
                 last = MLLMTimeoutError(
                     f"the response from {self.url} took longer than timeout_s={self.timeout_s:g} s"
                 )
@@ -568,14 +422,10 @@ class OpenAIChat:
                 wait = self.retry.backoff(attempt, self._rng)
             else:
                 status = response.status_code
-                if status < 400:
-                    if isinstance(payload, _SSEStream):
-                        return payload
-                    return self._finished(
-                        wire.completion_of(payload, self.settings, self._redactor)
-                    )
+                if status < 400 and value is not None:
+                    return value
                 error = wire.status_error(
-                    status, payload, response.reason_phrase, self.url, self.model, self._redactor
+                    status, raw, response.reason_phrase, self.url, self.model, self._redactor
                 )
                 if not isinstance(error, (RateLimitError, ServerError)):
                     raise error
@@ -593,32 +443,20 @@ class OpenAIChat:
 
     @property
     def _params(self) -> dict[str, str] | None:
-        return {"api-version": self.api_version} if self.azure else None
+        return wire.query_params(self.azure, self.api_version)
 
-    def _post(self, body: dict[str, Any]) -> tuple[httpx.Response, str]:
+    def _post(self, body: dict[str, Any]) -> tuple[httpx.Response, str, Completion | None]:
         """POST ``body`` and read the whole response within ``timeout_s`` and
-        ``max_response_bytes``; returns the response and its text."""
+        ``max_response_bytes``: the response, its text, and the completion when it succeeded."""
         until = time.monotonic() + self.timeout_s
-        with _deadline_errors(until), self._http.stream(
+        with deadline_errors(until), self._http.stream(
             "POST", self.url, json=body, headers=self._headers(), params=self._params,
             timeout=self._timeout,
         ) as response:  # fmt: skip
-            chunks: list[bytes] = []
-            size = 0
-            for chunk in response.iter_bytes():
-                size += len(chunk)
-                if size > self.max_response_bytes:
-                    raise BadResponseError(
-                        f"the response from {self.url} is over max_response_bytes="
-                        f"{self.max_response_bytes}; read no further"
-                    )
-                chunks.append(chunk)
-                if time.monotonic() > until:
-                    raise _DeadlineError
-            if time.monotonic() > until:
-                raise _DeadlineError
-            raw = b"".join(chunks).decode(response.encoding or "utf-8", errors="replace")
-        return response, raw
+            raw = read_body(response, until, self.max_response_bytes, self.url)
+        if response.status_code >= 400:
+            return response, raw, None
+        return response, raw, self._finished(wire.completion_of(raw, self.settings, self._redactor))
 
     # -- responses -----------------------------------------------------------------------
 
@@ -634,10 +472,8 @@ class OpenAIChat:
 
     @property
     def models_url(self) -> str:
-        """The models list: ``{base_url}/models`` (Azure: ``{endpoint}/openai/models``)."""
-        if self.azure:
-            return f"{self.base_url}/openai/models"
-        return f"{self.base_url}/models"
+        """The models list the preflight reads (``wire.models_url``)."""
+        return wire.models_url(self.base_url, self.azure)
 
     def preflight(self) -> None:
         """One cheap request before a run (the models list; nothing is generated or billed):
@@ -685,7 +521,7 @@ class OpenAIChat:
 
     def stream(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
-    ) -> _SSEStream:
+    ) -> SSEStream:
         """Send ``prompt`` with ``stream: true`` and return the reply as it arrives.
 
         Iterate the returned stream for text deltas; afterwards its
@@ -699,26 +535,25 @@ class OpenAIChat:
                 :meth:`complete`, before any delta.
         """
         body = wire.request_body(prompt, self.settings, response_schema, stream=True)
-        opened: _SSEStream = self._with_retries(lambda: self._open_stream(body))
-        return opened
+        return self._with_retries(lambda: self._open_stream(body))
 
-    def _open_stream(self, body: dict[str, Any]) -> Any:
+    def _open_stream(self, body: dict[str, Any]) -> tuple[httpx.Response, str, SSEStream | None]:
         until = time.monotonic() + self.timeout_s
         manager = self._http.stream(
             "POST", self.url, json=body, headers=self._headers(), params=self._params,
             timeout=self._timeout,
         )  # fmt: skip
-        with _deadline_errors(until):
+        with deadline_errors(until):
             response = manager.__enter__()
             if response.status_code >= 400:
                 try:
                     raw = response.read()[: self.max_response_bytes].decode("utf-8", "replace")
                 finally:
                     manager.__exit__(None, None, None)
-                return response, raw
+                return response, raw, None
         limits = (self.timeout_s, self.max_response_bytes)
-        stream = _SSEStream(
+        stream = SSEStream(
             manager, response, until, self.settings, self._redactor, self.url, limits,
             self._finished,
         )  # fmt: skip
-        return response, stream
+        return response, "", stream

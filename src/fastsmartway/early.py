@@ -9,6 +9,7 @@ a fault of the step halts the motion through the owner and the scope joins the t
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,20 +17,22 @@ from typing import Any
 
 from . import agent
 from .acting import Acted, Decided, act
-from .agent import AgentConfig, State, Transition
-from .asking import Answer, Streamed, error_text, stream_reply
+from .agent import AgentConfig, Failure, State, Transition
+from .asking import Answer, Streamed, ask, error_text, stream_reply
 from .chat import Prompt
 from .clearance import ObstacleScan
 from .decisions import UpdatedHistory
-from .errors import DecisionParseError
+from .errors import DecisionParseError, ending_of
 from .hardware import Hardware
 from .perception import Seen, perceive
 from .phases import Decision, PhaseSpec, ReplyRules, spec_of
 from .protocols import MLLM
 from .reader import ReplyReader
+from .render import PromptLibrary
+from .scheduling import Scheduling
 from .tasks import ScopeClosedError, Task, TaskScope
 
-__all__ = ["EarlyAction", "LookAhead", "executed_decision"]
+__all__ = ["Decider", "LookAhead", "executed_decision"]
 
 Clock = Callable[[], float]
 
@@ -62,12 +65,13 @@ class LookAhead:
     hardware: Hardware
     config: AgentConfig
     clock: Clock
+    enabled: bool = True
     pending: tuple[tuple[float, ...], Task[Seen]] | None = None
 
     def start(self, scope: TaskScope, step: Transition) -> None:
         """After the early motion: start the next step's perception when it is a frontal one;
         nothing once the episode is ending (the scope refuses)."""
-        if not self.config.look_ahead or step.state.phase is not agent.Phase.STEP:
+        if not self.enabled or step.state.phase is not agent.Phase.STEP:
             return
         yaws = tuple(float(y) for y in self.config.frontal_yaws_deg)
         try:
@@ -90,18 +94,67 @@ class LookAhead:
 
 
 @dataclass
-class EarlyAction:
-    """Streams a decision and acts on its action keys (structured output only, see
-    ``docs/latency.md``); the motion runs as a task of the episode's scope."""
+class Decider:
+    """Asks for one decision, transitions and acts: streamed with early action on the action
+    keys when the MLLM streams (structured output only, see ``docs/latency.md``), else the whole
+    reply with its re-asks; every motion goes through the robot's owner, an early one as a task
+    of the episode's scope."""
 
     mllm: MLLM
     hardware: Hardware
     config: AgentConfig
+    scheduling: Scheduling
+    library: PromptLibrary
     clock: Clock
     look_ahead: LookAhead
-    deadline_s: float | None
+    streams: bool
 
     def decide(
+        self,
+        scope: TaskScope,
+        prompt: Prompt,
+        spec: PhaseSpec,
+        state: State,
+        seen: Seen,
+        clamp_scan: ObstacleScan,
+    ) -> Decided:
+        """The step's decision and what the robot did with it."""
+        rules = self.config.reply_rules(spec.phase, len(seen.views))
+        schema = spec.schema(rules) if self.scheduling.structured_output else None
+        first, streamed = None, None
+        if self.streams:
+            decided, streamed = self._stream(scope, prompt, spec, rules, schema, state, seen,
+                                             clamp_scan)  # fmt: skip
+            if decided is not None:
+                return decided
+            if streamed.error is not None:  # failed before the action was known: no motion
+                error = streamed.error
+                failure = Failure("mllm", error_text(error), type(error).__name__, ending_of(error))
+                failed = Answer(outcome=failure, replies=(streamed.text,) if streamed.text else (),
+                                inference_s=streamed.inference_s, stream=streamed.timings)  # fmt: skip
+                return self._apply(failed, state, seen, clamp_scan)
+            first = streamed.completion  # whole, but not acted on early
+        answer = ask(
+            self.mllm, prompt, schema, lambda text: spec.parse(text, rules),
+            self.library.render_reask, attempts=self.config.max_parse_retries + 1,
+            deadline_s=self.scheduling.decision_timeout_s, clock=self.clock, first=first,
+            scope=scope,
+        )  # fmt: skip
+        if streamed is not None:
+            answer = dataclasses.replace(
+                answer, inference_s=answer.inference_s + streamed.inference_s,
+                stream=streamed.timings,
+            )  # fmt: skip
+        return self._apply(answer, state, seen, clamp_scan)
+
+    def _apply(self, answer: Answer, state: State, seen: Seen, scan: ObstacleScan) -> Decided:
+        assert answer.outcome is not None
+        step = agent.transition(state, seen.description, answer.outcome, self.config, scan)
+        acted = act(self.hardware, step.command, self.clock)
+        notes = answer.notes + step.notes + acted.notes
+        return Decided(answer=answer, step=step, acted=acted, notes=notes)
+
+    def _stream(
         self,
         scope: TaskScope,
         prompt: Prompt,
@@ -131,7 +184,7 @@ class EarlyAction:
         # so nothing is acted on early (docs/latency.md)
         acting = on_action if schema is not None else None
         streamed = stream_reply(self.mllm, prompt, schema, reader, self.clock, acting, failed,
-                                self.deadline_s)  # fmt: skip
+                                self.scheduling.decision_timeout_s)  # fmt: skip
         if not early:
             return None, streamed
         decision, step = early[0]

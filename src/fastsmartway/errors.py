@@ -35,14 +35,17 @@ crosses a process pool intact).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 __all__ = [
+    "AGENT_ERRORS",
     "AuthenticationError",
     "BadResponseError",
     "CapReachedError",
     "DatasetError",
     "DecisionParseError",
     "DecisionTimeoutError",
+    "Ending",
     "FastSmartWayError",
     "InvalidInputError",
     "MLLMConnectionError",
@@ -59,6 +62,7 @@ __all__ = [
     "SimulatorError",
     "TemplateError",
     "TraceError",
+    "ending_of",
 ]
 
 
@@ -212,3 +216,19 @@ class RobotError(FastSmartWayError):
     """The robot could not carry out a command: a timeout with the base short of its target, a
     fault of its driver. The adapter halted the base before raising; the navigator ends the
     episode and records why."""
+
+
+Ending = Literal["agent", "infrastructure"]
+"""Who ended an episode: the agent (its stop, its steps, the model's unusable answers), which is
+scored, or the infrastructure (a server, the simulator, the robot, a defect, an interrupt),
+which makes an error row (``docs/evaluation.md``, "What a paid run guarantees")."""
+
+AGENT_ERRORS: tuple[type[BaseException], ...] = (BadResponseError,)
+"""Exceptions that are the model's answer, not a failure to get one: a reply cut off at
+``max_tokens``, withheld by the content filter, empty, or a refusal (subclasses included)."""
+
+
+def ending_of(err: BaseException) -> Ending:
+    """Who an exception that ended an episode (or failed its step) speaks for, by its type
+    (``isinstance`` against :data:`AGENT_ERRORS`: a subclass counts as its base)."""
+    return "agent" if isinstance(err, AGENT_ERRORS) else "infrastructure"

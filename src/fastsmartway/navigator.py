@@ -15,7 +15,7 @@ look-ahead) is :mod:`fastsmartway.early`, the sensor call and the tagger's are
 
 from __future__ import annotations
 
-import hashlib
+import dataclasses
 import os
 import threading
 import time
@@ -23,30 +23,33 @@ import uuid
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from . import _checks, agent
+from . import agent
 from ._version import __version__
-from .acting import Acted, Decided, act
-from .agent import AgentConfig, Failure, State
-from .asking import Answer, ask, error_text
+from .acting import Decided
+from .agent import AgentConfig, State
+from .asking import error_text
 from .chat import Prompt
-from .clearance import ObstacleScan, merge_scans, remember_obstacles
-from .early import EarlyAction, LookAhead
-from .errors import FastSmartWayError, InvalidInputError, NavigationError
+from .clearance import ObstacleScan, merge_scans, remembered
+from .early import Decider, LookAhead
+from .errors import Ending, FastSmartWayError, InvalidInputError, NavigationError, ending_of
 from .hardware import Hardware
-from .images import encode_jpeg
 from .perception import PerceptionError, Seen, Tagged, Tagging, perceive
 from .phases import PHASES, PhaseSpec
-from .protocols import MLLM, MotionResult, NoTagger, Robot, Sensor, StreamingMLLM, Tagger
-from .records import EpisodeResult, ImageRef, StageTimings, StepRecord, TraceWriter, sum_usage
+from .protocols import MLLM, NoTagger, Robot, Sensor, StreamingMLLM, Tagger
+from .recording import StepParts, build_record, keep_images
+from .records import EpisodeResult, ImageRef, StepRecord, TraceWriter
 from .render import Observation, PromptLibrary
-from .tasks import Task, TaskScope
+from .scheduling import Scheduling
+from .tasks import TaskScope
 
 __all__ = ["Navigator"]
 
 
 class _EpisodeEndedError(Exception):
-    """Internal: a prompt or robot failure that ends the episode; ``seconds`` holds the stage
-    timings measured before it."""
+    """Internal: a prompt or robot failure that ends the episode (the infrastructure's);
+    ``seconds`` holds the stage timings measured before it."""
+
+    ended_by: Ending = "infrastructure"
 
     def __init__(self, reason: str, error_type: str | None = None, **seconds: float) -> None:
         super().__init__(reason)
@@ -63,8 +66,21 @@ def _check_injected(**parts: tuple[Any, str]) -> None:
             )
 
 
-def _timeout(name: str, value: float | None) -> float | None:
-    return None if value is None else _checks.non_negative(name, value, "seconds")
+def _scheduling(given: Scheduling | None, fields: dict[str, Any]) -> Scheduling:
+    """The navigator's scheduling: ``given`` (or the defaults), with ``fields`` over it.
+
+    Raises:
+        InvalidInputError: not a Scheduling, an unknown keyword, or a bad value.
+    """
+    if given is not None and not isinstance(given, Scheduling):
+        raise InvalidInputError(f"scheduling: expected a Scheduling, got {type(given).__name__}")
+    names = {f.name for f in dataclasses.fields(Scheduling)}
+    unknown = sorted(set(fields) - names)
+    if unknown:
+        raise InvalidInputError(
+            f"Navigator: unknown keyword arguments {unknown} (Scheduling's are {sorted(names)})"
+        )
+    return dataclasses.replace(given or Scheduling(), **fields)
 
 
 class Navigator:
@@ -90,18 +106,10 @@ class Navigator:
         keep_images: with a trace, keep each image of each prompt, as sent (a JPEG), in a
             folder beside it (``<trace stem>.images/``), referenced from the step record by
             relative path and SHA-256 (``StepRecord.images``; docs/viewer.md).
-        decision_timeout_s: when given, a decision whose MLLM calls (re-asks
-            included) take longer fails, with no motion.
-        early_action: with a :class:`~fastsmartway.StreamingMLLM` (an
-            ``OpenAIChat(..., stream=True)``), stream the reply and start the
-            motion as soon as its action keys are whole (``docs/latency.md``);
-            False always waits for the whole reply.
-        tagging_timeout_s: the longest wait for a step's tags (None: ``decision_timeout_s``,
-            and no limit when that is None too); past it the step goes on without tags.
-        halt_timeout_s: on every exit of an episode, how long the navigator waits for the robot
-            call in progress to return after asking it to stop, before it sends Stop anyway.
-        join_timeout_s: at the end of an episode, how long it waits for its background tasks
-            (a tagging call, a look-ahead) to end; one still running is recorded.
+        scheduling: how the work is scheduled (:class:`~fastsmartway.Scheduling`: structured
+            output, early action, tagging inline or beside, the look-ahead, the decision,
+            tagging, halt and join deadlines); its fields may also be given as keywords
+            (``decision_timeout_s=0.5``, ``tagging="beside"``), which override it.
         owned: parts the navigator owns (a client made for it): ``close()`` closes each.
     """
 
@@ -115,50 +123,39 @@ class Navigator:
         clock: Callable[[], float] = time.perf_counter,
         library: PromptLibrary | None = None,
         trace_dir: str | os.PathLike[str] | None = None,
-        decision_timeout_s: float | None = None,
-        early_action: bool = True,
         keep_images: bool = False,
         *,
-        tagging_timeout_s: float | None = None,
-        halt_timeout_s: float = 2.0,
-        join_timeout_s: float = 1.0,
+        scheduling: Scheduling | None = None,
         owned: Sequence[Any] = (),
+        **schedule: Any,
     ) -> None:
         _check_injected(mllm=(mllm, "complete"), sensor=(sensor, "observe"),
-                        robot=(robot, "execute"))  # fmt: skip
+                        robot=(robot, "execute"), tagger=(tagger or NoTagger(), "tag"))  # fmt: skip
         self.mllm, self.sensor, self.robot = mllm, sensor, robot
         self.tagger: Tagger = NoTagger() if tagger is None else tagger
-        if not callable(getattr(self.tagger, "tag", None)):
-            raise InvalidInputError(
-                f"tagger: expected an object with a tag() method, got {tagger!r}"
-            )
         self.config = AgentConfig() if config is None else config
         if not isinstance(self.config, AgentConfig):
             raise InvalidInputError(f"config: expected an AgentConfig, got {type(config).__name__}")
+        self.scheduling = _scheduling(scheduling, schedule)
         self.clock = clock
         self.library = PromptLibrary() if library is None else library
         self.trace_dir = None if trace_dir is None else os.fspath(trace_dir)
         self.keep_images = bool(keep_images)
-        self.decision_timeout_s = _timeout("decision_timeout_s", decision_timeout_s)
-        tagging_timeout_s = _timeout("tagging_timeout_s", tagging_timeout_s)
-        self.tagging_timeout_s = (
-            self.decision_timeout_s if tagging_timeout_s is None else tagging_timeout_s
-        )
-        self.halt_timeout_s = _checks.non_negative("halt_timeout_s", halt_timeout_s, "seconds")
-        self.join_timeout_s = _checks.non_negative("join_timeout_s", join_timeout_s, "seconds")
-        self.early_action = _checks.boolean("early_action", early_action)
         # an MLLM streams when it has stream() and does not say otherwise (OpenAIChat streams
         # when made with stream=True)
         self._streams = (
-            self.early_action
+            self.scheduling.early_action
             and isinstance(mllm, StreamingMLLM)
             and getattr(mllm, "streaming", True) is not False
         )
-        self._hardware = Hardware(robot, sensor, halt_join_s=self.halt_timeout_s)
-        self._tagging = Tagging(self.tagger, clock, self.tagging_timeout_s)
-        self._look_ahead = LookAhead(self._hardware, self.config, clock)
-        self._early = EarlyAction(mllm, self._hardware, self.config, clock, self._look_ahead,
-                                  self.decision_timeout_s)  # fmt: skip
+        sched = self.scheduling
+        self._hardware = Hardware(robot, sensor, halt_join_s=sched.halt_timeout_s)
+        self._tagging = Tagging(self.tagger, clock, sched.tags_within_s,
+                                beside=sched.tagging == "beside")  # fmt: skip
+        self._look_ahead = LookAhead(self._hardware, self.config, clock, sched.look_ahead)
+        self._decider = Decider(mllm=mllm, hardware=self._hardware, config=self.config,
+                                scheduling=sched, library=self.library, clock=clock,
+                                look_ahead=self._look_ahead, streams=self._streams)  # fmt: skip
         self._instruction: str | None = None
         self._state: State = agent.initial_state()
         self._records: list[StepRecord] = []
@@ -166,8 +163,6 @@ class Navigator:
         self._episodes = 0
         self._busy = threading.Lock()
         self._scope: TaskScope | None = None  # the current episode's background work
-        self._pending_tags: Task[Tagged] | Tagged | None = None
-        self._tags_started = 0.0
         self._memory: list[ObstacleScan] = []
         self._owned = tuple(owned)
 
@@ -233,6 +228,7 @@ class Navigator:
                     "package_version": __version__,
                     "instruction": instruction,
                     "config": self.config.to_dict(),
+                    "scheduling": self.scheduling.to_dict(),
                     "mllm": type(self.mllm).__name__,
                     "tagger": type(self.tagger).__name__,
                 },
@@ -320,18 +316,16 @@ class Navigator:
             return None
         scope.cancel()
         self._look_ahead.drop()
-        pending, self._pending_tags = self._pending_tags, None
-        if isinstance(pending, Task):
-            self._tagging.abandon(pending, len(self._records))
+        if self._tagging.drop_pending():
             notes.append("tagging abandoned: the episode ended before its tags were needed")
         try:
             self._hardware.halt(notes)
         finally:
-            stragglers = scope.close(self.join_timeout_s)
+            stragglers = scope.close(self.scheduling.join_timeout_s)
             self._scope = None
         if stragglers:
             notes.append(
-                f"still running {self.join_timeout_s:g} s after the episode ended (left to end "
+                f"still running {self.scheduling.join_timeout_s:g} s after the episode ended (left to end "
                 f"on their own; nothing they return is used): {', '.join(stragglers)}"
             )
         return self._tagging.late(ending=True)
@@ -362,13 +356,16 @@ class Navigator:
         finally:
             self._busy.release()
 
-    def _step(self) -> StepRecord:
+    def _check_steppable(self) -> None:
         if self._instruction is None or (self._scope is None and not self._state.done):
             raise NavigationError("step() before reset(): call reset(instruction) first")
         if self._state.done:
             raise NavigationError(
                 f"the episode is done ({self._state.done_reason}); call reset() to start another"
             )
+
+    def _step(self) -> StepRecord:
+        self._check_steppable()
         state = self._state
         spec = PHASES[state.phase]
         yaws = self.config.panorama_yaws_deg if spec.panorama else self.config.frontal_yaws_deg
@@ -380,7 +377,7 @@ class Navigator:
         prompt: Prompt | None = None
         decided: Decided | None = None
         interrupt: BaseException | None = None
-        ended_by: str | None = None  # the class of the exception that ended the episode
+        cause: tuple[str | None, Ending] | None = None  # what ended the episode, and whose it is
         try:
             seen = self._look(yaws, spec.panorama, notes)
             seconds.update(seen.seconds)
@@ -390,33 +387,32 @@ class Navigator:
             prompt, seconds["prompt"] = self._render(state, seen)
             decided = self._decide(prompt, spec, state, seen)
             notes.extend(decided.notes)
-            if self._pending_tags is not None and not decided.step.state.done:
-                seen = self._collect_tags(seen, notes)
+            if not decided.step.state.done:  # the tags beside the decision, when they ran
+                seen = self._tagging.collect(seen, notes)
                 seconds["tagging"] = seen.seconds.get("tagging", 0.0)
             self._state = agent.observe_objects(
                 decided.step.state, seen.tags, self.config.max_observed_objects
             )
-            self._remember(seen.obstacles, decided.acted.motion)
+            self._memory = remembered([seen.obstacles, *self._memory], decided.acted.motion,
+                                      self.config.obstacle_memory_steps)  # fmt: skip
             if decided.acted.error is not None:
                 raise _EpisodeEndedError(decided.acted.error, decided.acted.error_type)
         except (_EpisodeEndedError, PerceptionError) as end:
             seconds.update(end.seconds)
-            ended_by = end.error_type
+            cause = (end.error_type, end.ended_by)
             self._end(notes, str(end))
         except (KeyboardInterrupt, SystemExit) as err:
-            interrupt, ended_by = err, type(err).__name__
+            interrupt, cause = err, (type(err).__name__, ending_of(err))
             self._end(notes, f"interrupted ({type(err).__name__})")
         except Exception as err:  # a defect: recorded, the episode ends, the robot is stopped
-            ended_by = type(err).__name__
+            cause = (type(err).__name__, ending_of(err))
             self._end(notes, f"internal error: {error_text(err)}")
-        extra = [late] if late is not None else []
-        if self._state.done:
-            left = self._close_episode(notes)
-            extra += [left] if left is not None else []
-        for tagged in extra:
-            notes.extend(tagged.notes)
-        record = self._record(spec, yaws, seen, prompt, decided, notes, seconds, start, ended_by,
-                              extra)  # fmt: skip
+        left = self._close_episode(notes) if self._state.done else None
+        extra = [t for t in (late, left) if t is not None]
+        notes.extend(n for tagged in extra for n in tagged.notes)
+        record = self._record(StepParts(spec=spec, yaws=yaws, seen=seen, prompt=prompt,
+                                        decided=decided, notes=notes, seconds=seconds,
+                                        start=start, cause=cause, extra=extra))  # fmt: skip
         self._keep(record)
         if interrupt is not None:
             raise interrupt
@@ -443,29 +439,7 @@ class Navigator:
             notes.append("perception started as the previous motion ended, during its stream")
         else:
             seen = perceive(self._hardware, wanted, panorama, self.config.describer, self.clock)
-        index = len(self._records)
-        if self._tags_beside:  # the tagger works while the model decides (docs/latency.md)
-            self._tags_started = self.clock()
-            self._pending_tags = self._tagging.start(self._scope, seen.images, index)
-            return seen
-        tagged = self._tagging.tag(self._scope, seen.images, index)
-        notes.extend(tagged.notes)
-        return seen.with_tags(tagged)
-
-    @property
-    def _tags_beside(self) -> bool:
-        return self.config.tagging == "beside" and self._tagging.active
-
-    def _collect_tags(self, seen: Seen, notes: list[str]) -> Seen:
-        """The step's tags from the tagger beside the decision, once the decision is in (at
-        most until the tagging deadline)."""
-        pending, self._pending_tags = self._pending_tags, None
-        assert pending is not None
-        tagged = self._tagging.wait(
-            pending, self._tags_started, len(seen.views), len(self._records)
-        )
-        notes.extend(tagged.notes)
-        return seen.with_tags(tagged)
+        return self._tagging.look(self._scope, seen, len(self._records), notes)
 
     def _render(self, state: State, seen: Seen) -> tuple[Prompt, float]:
         t = self.clock()
@@ -481,125 +455,21 @@ class Navigator:
     # -- ask, transition, act ------------------------------------------------------
 
     def _decide(self, prompt: Prompt, spec: PhaseSpec, state: State, seen: Seen) -> Decided:
-        """Ask (streamed with early action when the MLLM streams), transition and act."""
+        """Ask (streamed with early action when the MLLM streams), transition and act; the
+        clamp sees the current views and the obstacles of the last few observations."""
         assert self._scope is not None
-        rules = self.config.reply_rules(spec.phase, len(seen.views))
-        schema = spec.schema(rules) if self.config.structured_output else None
-        # the clamp sees the current views and the obstacles of the last few observations
         clamp_scan = merge_scans(seen.obstacles, *self._memory)
-        first = None
-        streamed = None
-        if self._streams:
-            decided, streamed = self._early.decide(
-                self._scope, prompt, spec, rules, schema, state, seen, clamp_scan
-            )
-            if decided is not None:
-                return decided
-            if streamed.error is not None:  # failed before the action was known: no motion
-                error = streamed.error
-                failed = Answer(
-                    outcome=Failure("mllm", error_text(error), type(error).__name__),
-                    replies=(streamed.text,) if streamed.text else (),
-                    inference_s=streamed.inference_s,
-                    stream=streamed.timings,
-                )
-                return self._apply(failed, state, seen, clamp_scan)
-            first = streamed.completion  # whole, but not acted on early
-        answer = ask(
-            self.mllm, prompt, schema, lambda text: spec.parse(text, rules),
-            self.library.render_reask, attempts=self.config.max_parse_retries + 1,
-            deadline_s=self.decision_timeout_s, clock=self.clock, first=first, scope=self._scope,
-        )  # fmt: skip
-        if streamed is not None:
-            answer = Answer(
-                outcome=answer.outcome, replies=answer.replies, problems=answer.problems,
-                usage=answer.usage, model=answer.model,
-                inference_s=answer.inference_s + streamed.inference_s, parse_s=answer.parse_s,
-                stream=streamed.timings, notes=answer.notes,
-            )  # fmt: skip
-        return self._apply(answer, state, seen, clamp_scan)
-
-    def _apply(self, answer: Answer, state: State, seen: Seen, scan: ObstacleScan) -> Decided:
-        assert answer.outcome is not None
-        step = agent.transition(state, seen.description, answer.outcome, self.config, scan)
-        acted = act(self._hardware, step.command, self.clock)
-        notes = answer.notes + step.notes + acted.notes
-        return Decided(answer=answer, step=step, acted=acted, notes=notes)
+        return self._decider.decide(self._scope, prompt, spec, state, seen, clamp_scan)
 
     # -- record --------------------------------------------------------------------
 
-    def _record(
-        self,
-        spec: PhaseSpec,
-        yaws: Sequence[float],
-        seen: Seen | None,
-        prompt: Prompt | None,
-        decided: Decided | None,
-        notes: list[str],
-        seconds: dict[str, float],
-        start: float,
-        ended_by: str | None,
-        extra: list[Tagged],
-    ) -> StepRecord:
-        answer = None if decided is None else decided.answer
-        outcome = None if answer is None else answer.outcome
-        failed_by = outcome.error_type if isinstance(outcome, Failure) else None
-        acted = Acted() if decided is None else decided.acted
-        if decided is not None:
-            seconds.update(
-                inference=decided.answer.inference_s,
-                parse=decided.answer.parse_s,
-                actuation=acted.actuation_s,
-            )
-        tagged = [] if seen is None or seen.tagged is None else [seen.tagged]
-        tagging = [*tagged, *extra]
-        return StepRecord(
-            index=len(self._records),
-            phase=spec.name,
-            yaws_deg=list(yaws),
-            sentences=[] if seen is None else list(seen.description.sentences),
-            tags=[] if seen is None else seen.tags,
-            images=self._kept_images(prompt, len(self._records), notes),
-            tagging_calls=sum(t.calls for t in tagging),
-            tagging_usage=sum_usage([t.usage for t in tagging]),
-            tagging_usage_unknown=sum(t.usage_unknown for t in tagging),
-            prompt_chars=0 if prompt is None else prompt.char_count,
-            prompt_images=0 if prompt is None else prompt.image_count,
-            replies=[] if answer is None else list(answer.replies),
-            problems=[] if answer is None else [list(p) for p in answer.problems],
-            decision=None if isinstance(outcome, Failure) else outcome,
-            failure=f"{outcome.kind}: {outcome.message}" if isinstance(outcome, Failure) else None,
-            command=None if decided is None else decided.step.command,
-            clamps=[] if decided is None else list(decided.step.clamps),
-            notes=notes,
-            motion=acted.motion,
-            pose=acted.pose,
-            model=None if answer is None else answer.model,
-            usage=None if answer is None else answer.usage,
-            timings=StageTimings(total=self.clock() - start, **seconds),
-            stream=None if answer is None else answer.stream,
-            done_reason=self._state.done_reason if self._state.done else None,
-            error_type=ended_by or failed_by,
-        )
-
-    def _kept_images(self, prompt: Prompt | None, index: int, notes: list[str]) -> list[ImageRef]:
-        """The prompt's images written beside the trace, when the navigator keeps them."""
-        if not self.keep_images or self._trace is None or prompt is None:
-            return []
-        folder = self._trace.path.with_suffix(".images")
-        kept = []
-        try:
-            folder.mkdir(exist_ok=True)
-            parts = [part for message in prompt for part in message.images]
-            for k, part in enumerate(parts, start=1):
-                data = encode_jpeg(part.image)  # JPEG bytes as given; an array at quality 85
-                name = f"step-{index:03d}-{k:02d}.jpg"
-                (folder / name).write_bytes(data)
-                digest = hashlib.sha256(data).hexdigest()
-                kept.append(ImageRef(path=f"{folder.name}/{name}", sha256=digest, label=part.label))
-        except OSError as err:  # the trace goes on without them, and says so
-            notes.append(f"images not kept beside the trace: {err}")
-        return kept
+    def _record(self, step: StepParts) -> StepRecord:
+        index = len(self._records)
+        images: list[ImageRef] = []
+        if self.keep_images and self._trace is not None and step.prompt is not None:
+            images = keep_images(step.prompt, self._trace.path, index, step.notes)
+        return build_record(step, index=index, state=self._state, images=images,
+                            total_s=self.clock() - step.start)  # fmt: skip
 
     def _keep(self, record: StepRecord) -> None:
         self._records.append(record)
@@ -608,11 +478,3 @@ class Navigator:
             if self._state.done:
                 self._trace.result(self.result())
                 self._close_trace()
-
-    def _remember(self, obstacles: ObstacleScan, motion: MotionResult | None) -> None:
-        """Keep the obstacle points of the last observations, moved into the robot's new frame."""
-        keep = self.config.obstacle_memory_steps
-        turned, moved = (0.0, 0.0) if motion is None else (motion.turned_deg, motion.moved_m)
-        self._memory = [
-            remember_obstacles(scan, turned, moved) for scan in [obstacles, *self._memory][:keep]
-        ]

@@ -19,7 +19,7 @@ from .describe import (
     panorama_description,
     scan_views,
 )
-from .errors import InvalidInputError
+from .errors import Ending, InvalidInputError, ending_of
 from .hardware import Hardware, HardwareClosedError
 from .protocols import NoTagger, Tagger, Usage
 from .records import sum_usage
@@ -46,11 +46,15 @@ Clock = Callable[[], float]
 
 class PerceptionError(Exception):
     """The sensor failed or its views are unusable: the episode ends. ``error_type`` names the
-    cause's class; ``seconds`` holds the stage timings measured before it."""
+    cause's class, ``ended_by`` whose failure it is (the infrastructure's, unless the cause's
+    type says otherwise); ``seconds`` holds the stage timings measured before it."""
 
-    def __init__(self, reason: str, error_type: str, **seconds: float) -> None:
+    def __init__(
+        self, reason: str, error_type: str, ended_by: Ending = "infrastructure", **seconds: float
+    ) -> None:
         super().__init__(reason)
         self.error_type = error_type
+        self.ended_by = ended_by
         self.seconds = seconds
 
 
@@ -134,7 +138,7 @@ def perceive(
         raise
     except Exception as err:
         raise PerceptionError(
-            f"sensor error: {type(err).__name__}: {err}", type(err).__name__,
+            f"sensor error: {type(err).__name__}: {err}", type(err).__name__, ending_of(err),
             perception=clock() - t,
         ) from err  # fmt: skip
     perception = clock() - t
@@ -198,8 +202,13 @@ class Tagging:
     each call's tokens are read from it, whether the reply parsed or not.
     """
 
-    def __init__(self, tagger: Tagger, clock: Clock, timeout_s: float | None) -> None:
+    def __init__(
+        self, tagger: Tagger, clock: Clock, timeout_s: float | None, *, beside: bool = False
+    ) -> None:
         self.tagger, self.clock, self.timeout_s = tagger, clock, timeout_s
+        self.beside = beside and self.active  # the tagger runs while the model decides
+        # the step's call beside the decision, and when it started
+        self._pending: tuple[Task[Tagged] | Tagged, float, int] | None = None
         # the last call abandoned past its deadline (it keeps the next from starting while it
         # runs), its step, and whether its tokens are accounted for (as unknown, when an
         # episode ended before it did); what ended abandoned calls left to count
@@ -266,6 +275,35 @@ class Tagging:
                 "object tags (its tokens are counted when it ends)")  # fmt: skip
         return Tagged(tags=[[] for _ in range(n)], notes=(note,), calls=1,
                       seconds=self.clock() - started)  # fmt: skip
+
+    def look(self, scope: TaskScope, seen: Seen, step: int, notes: list[str]) -> Seen:
+        """``seen`` tagged now; or, beside the decision, untagged with the call started."""
+        if self.beside:
+            self._pending = (self.start(scope, seen.images, step), self.clock(), step)
+            return seen
+        tagged = self.tag(scope, seen.images, step)
+        notes.extend(tagged.notes)
+        return seen.with_tags(tagged)
+
+    def collect(self, seen: Seen, notes: list[str]) -> Seen:
+        """``seen`` with the tags of the call beside the decision (waited for until the tagging
+        deadline at most); ``seen`` itself when none was started."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return seen
+        task, started, step = pending
+        tagged = self.wait(task, started, len(seen.views), step)
+        notes.extend(tagged.notes)
+        return seen.with_tags(tagged)
+
+    def drop_pending(self) -> bool:
+        """The episode ends before the call beside the decision was collected: it is abandoned
+        (its tokens counted by :meth:`late`); whether there was one running."""
+        pending, self._pending = self._pending, None
+        if pending is None or not isinstance(pending[0], Task):
+            return False
+        self.abandon(pending[0], pending[2])
+        return True
 
     def abandon(self, task: Task[Tagged] | Tagged | None, step: int) -> None:
         """A call nothing will wait for: its tokens are counted by :meth:`late`."""

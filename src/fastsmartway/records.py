@@ -48,7 +48,8 @@ __all__ = [
 FORMAT = "fastsmartway-trace/4"
 """The trace format written; version 2 has typed decision, command, motion and pose fields,
 version 3 spells the disambiguation phase as everywhere else ("disambiguation"), version 4
-counts billed tagging calls of unknown usage (``tagging_usage_unknown``)."""
+counts billed tagging calls of unknown usage (``tagging_usage_unknown``) and says who ended the
+episode (``ended_by``)."""
 
 READABLE_FORMATS = ("fastsmartway-trace/2", "fastsmartway-trace/3", FORMAT)
 """The trace formats :func:`read_trace` reads (a /2 trace's "disambiguate" reads as the phase)."""
@@ -180,6 +181,11 @@ class StepRecord(_Record):
         done_reason: set on the step that ended the episode.
         error_type: the class of the exception behind the step's failure or the episode's
             end (``"AuthenticationError"``, ``"SimulatorError"``, ...), None otherwise.
+        ended_by: on the step that ended the episode, who ended it: ``"agent"`` (a stop,
+            max_steps, the model's unusable answers; scored) or ``"infrastructure"`` (a server,
+            the simulator, the robot, a defect, an interrupt; an error row), decided by the
+            exception's type where it was caught (``errors.ending_of``). None on other steps
+            and in traces older than format 4.
     """
 
     index: int
@@ -208,6 +214,7 @@ class StepRecord(_Record):
     stream: StreamTimings | None = None
     done_reason: str | None = None
     error_type: str | None = None
+    ended_by: Literal["agent", "infrastructure"] | None = None
 
     @field_validator("decision", mode="plain")
     @classmethod

@@ -39,11 +39,15 @@ __all__ = [
     "ResponseFormat",
     "SSEDecoder",
     "StreamEvent",
+    "chat_url",
     "completion_of",
     "finish_problem",
     "messages",
     "model_ids",
+    "models_url",
+    "query_params",
     "request_body",
+    "request_headers",
     "retry_after",
     "status_error",
     "stream_completion",
@@ -435,3 +439,38 @@ def stream_completion(
         note = usage_note or "the server reported no usage"
         completion = dataclasses.replace(completion, notes=(f"{note}: tokens unknown",))
     return completion
+
+
+# -------------------------------------------------------------------------- where it goes
+
+
+def chat_url(base_url: str, settings: RequestSettings) -> str:
+    """The Chat Completions URL: ``{base_url}/chat/completions``, or Azure's
+    ``{endpoint}/openai/deployments/{deployment}/chat/completions``."""
+    if settings.azure:
+        return f"{base_url}/openai/deployments/{settings.model}/chat/completions"
+    return f"{base_url}/chat/completions"
+
+
+def models_url(base_url: str, azure: bool) -> str:
+    """The models list: ``{base_url}/models`` (Azure: ``{endpoint}/openai/models``)."""
+    return f"{base_url}/openai/models" if azure else f"{base_url}/models"
+
+
+def request_headers(azure: bool, key: str | None, basic: str | None) -> dict[str, str]:
+    """The headers of every request: JSON, the key (``Authorization: Bearer``, Azure's
+    ``api-key``), or HTTP Basic credentials taken from the URL (a key, when given, wins)."""
+    headers = {"Content-Type": "application/json"}
+    if basic:
+        headers["Authorization"] = f"Basic {basic}"
+    if key:
+        if azure:
+            headers["api-key"] = key
+        else:
+            headers["Authorization"] = f"Bearer {key}"
+    return headers
+
+
+def query_params(azure: bool, api_version: str) -> dict[str, str] | None:
+    """Azure's ``api-version`` query parameter; None elsewhere."""
+    return {"api-version": api_version} if azure else None

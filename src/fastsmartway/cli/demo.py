@@ -37,6 +37,7 @@ def demo_parser(commands: Any) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     from .._warmup import warmup
+    from ..eval.outcomes import infrastructure_failure
     from ..eval.runner import EpisodeWalk, score_episode
     from ..eval.scoring import Scoring
     from ..navigator import Navigator
@@ -78,8 +79,9 @@ def run_demo(args: argparse.Namespace) -> int:
         f"OSR {m['oracle_success']:.0f}"
     )
     _demo_pictures(out, scene, episode, (positions, endpoints), m, result)
-    if "AuthenticationError" in (result.done_reason or ""):
-        raise CommandError("the episode ended on an authentication error: check the API key")
+    failed = infrastructure_failure(result)  # who ended it: the record says, by type
+    if failed is not None:
+        raise CommandError(f"the episode ended on an infrastructure failure: {failed[1]}")
     return 0
 
 

@@ -49,11 +49,18 @@ NAVIGATION: Mapping[str, str] = MappingProxyType(
 
 
 def infrastructure_failure(result: EpisodeResult) -> tuple[str, str] | None:
-    """``(error class, reason)`` when the episode ended because the infrastructure failed, per
-    :data:`INFRASTRUCTURE`; None when it ended by what the agent did (:data:`NAVIGATION`)."""
+    """``(error class, reason)`` when the episode ended because the infrastructure failed; None
+    when it ended by what the agent did. The record's ``ended_by`` decides (classified by type
+    where the failure was caught: a subclass of ``BadResponseError`` is the agent's); a trace
+    or row older than that field is read by the class names of :data:`INFRASTRUCTURE` and
+    :data:`NAVIGATION`."""
     if result.stop_called or not result.records:
         return None
     last = result.records[-1]
+    if last.ended_by is not None:
+        if last.ended_by == "agent" or last.done_reason is None:
+            return None
+        return last.error_type or "error", last.done_reason
     if last.done_reason is None or last.error_type is None:
         return None  # a stop, max_steps, or unusable replies: the agent's doing
     if last.error_type in NAVIGATION:

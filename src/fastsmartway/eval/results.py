@@ -11,11 +11,17 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..errors import DatasetError
+from ..scheduling import Scheduling
 
 __all__ = ["FORMAT", "MAX_RESULTS_BYTES", "EpisodeRow", "ResultsFile", "differences"]
 
-FORMAT = "fastsmartway-results/2"
-"""The results-file format written: a settings line with this format, then one row a line."""
+FORMAT = "fastsmartway-results/3"
+"""The results-file format written: a settings line with this format, then one row a line.
+Version 3: the settings' ``config`` is the agent's policy only (``AgentConfig``; the scheduling
+settings ``structured_output``, ``tagging``, ``look_ahead`` are ``Scheduling``'s)."""
+
+READABLE_FORMATS = ("fastsmartway-results/2", FORMAT)
+"""The formats read (a version 2 file's ``config`` is read without its scheduling settings)."""
 
 DistanceKind = Literal["geodesic", "euclidean"]
 
@@ -182,12 +188,17 @@ class ResultsFile:
             raise DatasetError(f"{self.path}:1: not a JSON line: {err}") from err
         if not isinstance(header, dict) or "settings" not in header:
             return None
-        if header.get("format") != FORMAT or not isinstance(header.get("settings"), dict):
+        if header.get("format") not in READABLE_FORMATS or not isinstance(
+            header.get("settings"), dict
+        ):
             raise DatasetError(
                 f"{self.path}:1: results of another format ({header.get('format')!r}, this "
-                f"version reads {FORMAT!r}); pass fresh=True (--fresh) or another results file"
+                f"version reads {', '.join(READABLE_FORMATS)}); pass fresh=True (--fresh) or "
+                "another results file"
             )
         settings: dict[str, Any] = header["settings"]
+        if isinstance(settings.get("config"), dict):  # a version 2 file's scheduling keys
+            settings = {**settings, "config": Scheduling.split_legacy(settings["config"])[0]}
         return settings
 
     def _row(self, line: str, number: int) -> EpisodeRow:
