@@ -10,7 +10,7 @@ import multiprocessing
 import pytest
 
 import fake_env
-from fastsmartway import InvalidInputError, Report, evaluate
+from fastsmartway import BadResponseError, InvalidInputError, Report, SimulatorError, evaluate
 
 
 def episodes():
@@ -172,3 +172,43 @@ def test_progress_bar_shows_running_sr(capsys):
     err = capsys.readouterr().err
     assert "3/3" in err
     assert "SR=" in err
+
+
+class _CutOffError(BadResponseError):
+    """A provider's own kind of unusable answer (a subclass: the model answered)."""
+
+
+class _BridgeDiedError(SimulatorError):
+    """A simulator's own kind of failure (a subclass: the infrastructure's)."""
+
+
+def _answers_unusably(env):
+    from fastsmartway.testing import ScriptedMLLM
+
+    return fake_env.Navigator(ScriptedMLLM([_CutOffError("cut off at max_tokens")] * 5),
+                              env.sensor, env.robot)  # fmt: skip
+
+
+class _SensorDies(fake_env.PlaneEnvironment):
+    def __init__(self):
+        super().__init__()
+
+        class Dead:
+            def observe(self, yaws):
+                raise _BridgeDiedError("the bridge child exited with status 9")
+
+        self.sensor = Dead()
+
+
+def test_endings_are_decided_by_type_so_subclasses_count_as_their_base():
+    """A model raising a subclass of BadResponseError is the agent's ending (scored, SR 0);
+    a sensor raising a subclass of SimulatorError is the infrastructure's (an error row)."""
+    report = evaluate(episodes()[:1], fake_env.make_environment, _answers_unusably,
+                      progress=False)  # fmt: skip
+    (row,) = report.rows
+    assert row.error is None
+    assert row.success == 0.0
+    report = evaluate(episodes()[:1], _SensorDies, fake_env.make_navigator, progress=False)
+    (row,) = report.rows
+    assert row.error_type == "_BridgeDiedError"
+    assert "the bridge child exited" in row.error
