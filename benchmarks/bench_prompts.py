@@ -29,8 +29,8 @@ def main() -> None:
     big = tuple(
         np.random.default_rng(i).integers(0, 256, (224, 224, 3), dtype=np.uint8) for i in range(3)
     )
-    frontal = fsw.Observation(big, obs.labels, obs.tags, obs.sentences)
-    context = fsw.StepContext(
+    frontal = fsw.render.Observation(big, obs.labels, obs.tags, obs.sentences)
+    context = fsw.render.StepContext(
         instruction=fx.INSTRUCTIONS[7],
         observation=frontal,
         history=fx.HISTORY,
@@ -62,8 +62,8 @@ def main() -> None:
             2000,
         ),
         ("render_initial (12 images)", lambda: library.render_initial(panorama), 1000),
-        ("parse_step (plain JSON)", lambda: fsw.parse_step(reply), 5000),
-        ("parse_step (fenced, with prose)", lambda: fsw.parse_step(fenced), 5000),
+        ("parse_step (plain JSON)", lambda: fsw.decisions.parse_step(reply), 5000),
+        ("parse_step (fenced, with prose)", lambda: fsw.decisions.parse_step(fenced), 5000),
         (
             "Prompt.fingerprint (3 x 224x224 images)",
             lambda: library.render_step(context).fingerprint(),

@@ -40,14 +40,14 @@ def main() -> None:
     memory = [fsw.scan_obstacles(frontal) for _ in range(config.obstacle_memory_steps)]
 
     def clamp() -> None:
-        fsw.corridor_clearance(merge_scans(fsw.scan_obstacles(frontal), *memory), 15.0)
+        fsw.clearance.corridor_clearance(merge_scans(fsw.scan_obstacles(frontal), *memory), 15.0)
 
     merged = merge_scans(fsw.scan_obstacles(frontal), *memory)
     rows = {
         "describe_frontal (3 views, baseline)": lambda: fsw.describe_frontal(frontal),
         "MotionGuard.check (1 frame)": lambda: guard.check(2.0, frame, 0.5),
         "clamp: scan 3 views + memory + corridor": clamp,
-        "corridor_clearance only (merged scan)": lambda: fsw.corridor_clearance(merged, 15.0),
+        "corridor_clearance only (merged scan)": lambda: fsw.clearance.corridor_clearance(merged, 15.0),
     }
     baseline = []
     results: dict[str, list[float]] = {name: [] for name in rows}

@@ -7,16 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fastsmartway import (
-    DisambiguationContext,
-    InitialContext,
-    Observation,
-    StepContext,
-    Subgoal,
-    UpdatedHistory,
-    direction_label,
-    spatial_sentence,
-)
+from fastsmartway.decisions import Subgoal, UpdatedHistory
+from fastsmartway.describe import direction_label, spatial_sentence
+from fastsmartway.render import DisambiguationContext, InitialContext, Observation, StepContext
 
 DATA = Path(__file__).resolve().parent / "data"
 INSTRUCTIONS = {

@@ -11,21 +11,16 @@ import replies
 from fastsmartway import (
     AgentConfig,
     Direction,
-    Failure,
     InvalidInputError,
     Move,
     ObstacleScan,
     Phase,
     SpatialDescription,
-    State,
     Stop,
-    direction_label,
-    parse_disambiguation,
-    parse_initial,
-    parse_step,
-    spatial_sentence,
-    transition,
 )
+from fastsmartway.agent import Failure, State, transition
+from fastsmartway.decisions import parse_disambiguation, parse_initial, parse_step
+from fastsmartway.describe import direction_label, spatial_sentence
 
 CONFIG = AgentConfig()
 FRONTAL_BINS = (

@@ -32,15 +32,15 @@ from fastsmartway import (
     OpenAIChat,
     Prompt,
     RateLimitError,
-    RecordingMLLM,
     RequestRejectedError,
     RetriesExhaustedError,
     RetryPolicy,
     ServerError,
     TextPart,
     encode_jpeg,
-    step_schema,
 )
+from fastsmartway.decisions import step_schema
+from fastsmartway.replay import RecordingMLLM
 from fastsmartway.testing import FixedSensor, RecordingRobot, check_mllm
 
 KEY = "sk-test-SECRETKEY-0123456789abcdef"

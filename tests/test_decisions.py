@@ -14,14 +14,16 @@ from fastsmartway import (
     InitialDecision,
     InvalidInputError,
     StepDecision,
+)
+from fastsmartway.decisions import (
     disambiguation_schema,
     initial_schema,
     parse_disambiguation,
     parse_initial,
     parse_step,
-    reply_keys,
     step_schema,
 )
+from fastsmartway.phases import reply_keys
 
 PROGRESS = [
     {"Subgoal": "Go straight past the pool", "Status": "Completed"},
@@ -138,7 +140,7 @@ CASES = [
         "step",
         {},
         js(edit(STEP, Action_Option="F")),
-        "Action Option: Input should be 'A', 'B', 'C', 'D' or 'E'",
+        "Action Option: 'F' was not offered; choose one of A, B, C, D, E",
     ),
     ("step", {}, js(edit(STEP, Action_Option="a")), "Action Option"),
     ("step", {}, js(edit(TURN_LEFT, Degree=None)), "Degree: option B needs a Degree"),

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from fastsmartway import DescriberConfig, direction_label, spatial_sentence
+from fastsmartway import DescriberConfig
+from fastsmartway.describe import direction_label, spatial_sentence
 
 
 @pytest.mark.parametrize(

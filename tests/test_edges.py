@@ -343,7 +343,7 @@ def test_a_capped_process_pool_run_leaves_no_process_behind(tmp_path):
     import multiprocessing
 
     import fake_env
-    from fastsmartway import evaluate
+    from fastsmartway.eval import evaluate
 
     eps = [fake_env.episode(i, 2.5) for i in range(1, 4)]
     with concurrent.futures.ProcessPoolExecutor(max_workers=2) as pool:

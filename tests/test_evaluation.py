@@ -10,7 +10,8 @@ import multiprocessing
 import pytest
 
 import fake_env
-from fastsmartway import BadResponseError, InvalidInputError, Report, SimulatorError, evaluate
+from fastsmartway import BadResponseError, InvalidInputError, SimulatorError
+from fastsmartway.eval import Report, evaluate
 
 
 def episodes():

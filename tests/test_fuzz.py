@@ -9,14 +9,9 @@ import time
 
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from fastsmartway import (
-    FastSmartWayError,
-    load_r2r_ce,
-    parse_disambiguation,
-    parse_initial,
-    parse_step,
-    read_trace,
-)
+from fastsmartway import FastSmartWayError, read_trace
+from fastsmartway.decisions import parse_disambiguation, parse_initial, parse_step
+from fastsmartway.eval import load_r2r_ce
 from fastsmartway.sim import Scene
 
 BOUND_S = 2.0  # per input, on this 2-core machine

@@ -14,15 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastsmartway import (
-    DatasetError,
-    Move,
-    SimulatorError,
-    evaluate,
-    load_r2r_ce,
-    sim,
-)
+from fastsmartway import Move, SimulatorError, sim
 from fastsmartway.episode import habitat_yaw_deg, yaw_to_habitat_rotation
+from fastsmartway.errors import DatasetError
+from fastsmartway.eval import evaluate, load_r2r_ce
 from fastsmartway.habitat import (
     BridgeBackend,
     HabitatEnvironment,

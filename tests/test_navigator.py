@@ -16,14 +16,13 @@ from fastsmartway import (
     Move,
     NavigationError,
     Navigator,
-    RecordingMLLM,
-    ReplayMissError,
-    ReplayMLLM,
     StepRecord,
     Stop,
     Usage,
     read_trace,
 )
+from fastsmartway.errors import ReplayMissError
+from fastsmartway.replay import RecordingMLLM, ReplayMLLM
 from fastsmartway.testing import (
     FailingTagger,
     FixedSensor,

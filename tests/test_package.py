@@ -10,35 +10,24 @@ from importlib import resources
 import fastsmartway
 
 PUBLIC = [
-    "ACTION_OPTIONS",
     "MLLM",
-    "ActionOption",
     "AgentConfig",
     "AuthenticationError",
     "BadResponseError",
-    "CapReachedError",
-    "Clamp",
     "ColumnScan",
     "Command",
     "Completion",
     "CompletionStream",
-    "CorridorLimit",
-    "DatasetError",
     "DecisionParseError",
     "DecisionTimeoutError",
     "DescriberConfig",
     "Direction",
-    "DisambiguationContext",
     "DisambiguationDecision",
-    "Environment",
     "Episode",
     "EpisodeResult",
-    "EpisodeRow",
-    "Failure",
     "FastSmartWayError",
     "GuardDecision",
     "ImagePart",
-    "InitialContext",
     "InitialDecision",
     "Interruptible",
     "Intrinsics",
@@ -54,7 +43,6 @@ PUBLIC = [
     "NavigationError",
     "Navigator",
     "NoTagger",
-    "Observation",
     "ObstacleScan",
     "OpenAIChat",
     "Phase",
@@ -63,13 +51,6 @@ PUBLIC = [
     "Prompt",
     "PromptLibrary",
     "RateLimitError",
-    "RecordingError",
-    "RecordingMLLM",
-    "ReplayMLLM",
-    "ReplayMissError",
-    "ReplyReader",
-    "ReplyRules",
-    "Report",
     "RequestRejectedError",
     "RetriesExhaustedError",
     "RetryPolicy",
@@ -81,46 +62,22 @@ PUBLIC = [
     "SimulatorError",
     "SpatialDescription",
     "StageTimings",
-    "State",
-    "StepContext",
     "StepDecision",
     "StepRecord",
     "Stop",
-    "StreamTimings",
     "StreamingMLLM",
-    "Subgoal",
     "Tagger",
-    "TaggingContext",
     "TemplateError",
     "TextPart",
-    "Trace",
     "TraceError",
-    "TraceWriter",
-    "Transition",
-    "UpdatedHistory",
     "Usage",
     "View",
     "column_distances",
-    "corridor_clearance",
     "describe_frontal",
     "describe_panorama",
-    "direction_label",
-    "disambiguation_schema",
     "encode_jpeg",
-    "evaluate",
-    "initial_schema",
-    "load_r2r_ce",
-    "parse_disambiguation",
-    "parse_initial",
-    "parse_step",
     "read_trace",
-    "reask",
-    "reply_keys",
-    "run_episode",
     "scan_obstacles",
-    "spatial_sentence",
-    "step_schema",
-    "transition",
     "warmup",
     "wrap_deg",
 ]
@@ -163,6 +120,71 @@ def test_import_is_light_and_lazy():
         "print('jinja2' in sys.modules, 'pydantic' in sys.modules)\n"
     )
     assert _run(code).splitlines() == ["False False", "True True"]
+
+
+def test_the_root_is_the_robot_stacks_surface_and_old_names_warn():
+    """At most 70 names at the root; each name the root exported before 0.3 and serves from its
+    module now still works from the root for one release, with a DeprecationWarning naming its
+    home, and is the same object as there."""
+    import importlib
+    import warnings
+
+    assert len(fastsmartway.__all__) <= 70
+    for name, module in MOVED.items():
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            value = getattr(fastsmartway, name)
+        assert value is getattr(importlib.import_module(f"fastsmartway.{module}"), name)
+        assert [w.category for w in caught] == [DeprecationWarning], name
+        assert f"fastsmartway.{module}" in str(caught[0].message)
+        assert name not in fastsmartway.__all__
+
+
+MOVED = {
+    "ACTION_OPTIONS": "actions",
+    "ActionOption": "actions",
+    "Clamp": "agent",
+    "Failure": "agent",
+    "State": "agent",
+    "Transition": "agent",
+    "transition": "agent",
+    "direction_label": "describe",
+    "spatial_sentence": "describe",
+    "CorridorLimit": "clearance",
+    "corridor_clearance": "clearance",
+    "DisambiguationContext": "render",
+    "InitialContext": "render",
+    "Observation": "render",
+    "StepContext": "render",
+    "TaggingContext": "render",
+    "reask": "render",
+    "UpdatedHistory": "decisions",
+    "Subgoal": "decisions",
+    "disambiguation_schema": "decisions",
+    "initial_schema": "decisions",
+    "step_schema": "decisions",
+    "parse_disambiguation": "decisions",
+    "parse_initial": "decisions",
+    "parse_step": "decisions",
+    "Environment": "eval",
+    "EpisodeRow": "eval",
+    "Report": "eval",
+    "evaluate": "eval",
+    "load_r2r_ce": "eval",
+    "run_episode": "eval",
+    "StreamTimings": "records",
+    "Trace": "records",
+    "TraceWriter": "records",
+    "ReplyRules": "phases",
+    "reply_keys": "phases",
+    "RecordingMLLM": "replay",
+    "ReplayMLLM": "replay",
+    "ReplyReader": "reader",
+    "CapReachedError": "errors",
+    "DatasetError": "errors",
+    "RecordingError": "errors",
+    "ReplayMissError": "errors",
+}
 
 
 def test_unknown_attribute_is_an_attribute_error():

@@ -14,7 +14,9 @@ import pytest
 import fake_env
 import replies
 from fake_server import FakeServer, completion
-from fastsmartway import AgentConfig, DatasetError, OpenAIChat, evaluate, read_trace
+from fastsmartway import AgentConfig, OpenAIChat, read_trace
+from fastsmartway.errors import DatasetError
+from fastsmartway.eval import evaluate
 from fastsmartway.eval.costs import Price
 from fastsmartway.eval.results import ResultsFile
 from fastsmartway.sim import ProceduralEnvironment, procedural_episodes

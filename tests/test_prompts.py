@@ -12,18 +12,14 @@ import prompt_fixtures as fx
 from fastsmartway import (
     DecisionParseError,
     ImagePart,
-    InitialContext,
     InvalidInputError,
     Message,
-    Observation,
     Prompt,
     PromptLibrary,
-    StepContext,
-    TaggingContext,
     TemplateError,
     TextPart,
-    reask,
 )
+from fastsmartway.render import InitialContext, Observation, StepContext, TaggingContext, reask
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 UPDATE = os.environ.get("FASTSMARTWAY_UPDATE_GOLDENS") == "1"

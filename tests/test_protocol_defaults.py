@@ -7,8 +7,9 @@ import argparse
 import logging
 
 import fake_env
-from fastsmartway import AgentConfig, evaluate
+from fastsmartway import AgentConfig
 from fastsmartway.cli.common import agent_config as _config
+from fastsmartway.eval import evaluate
 
 
 def test_every_report_gives_both_rules_from_the_same_rows():

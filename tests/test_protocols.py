@@ -13,8 +13,8 @@ from fastdtw import fastdtw
 
 import fake_env
 import replies
-from fastsmartway import AgentConfig, InvalidInputError, Move, Usage, evaluate, load_r2r_ce, sim
-from fastsmartway.eval import metrics
+from fastsmartway import AgentConfig, InvalidInputError, Move, Usage, sim
+from fastsmartway.eval import evaluate, load_r2r_ce, metrics
 from fastsmartway.eval.costs import PRICES, Price, cost_usd, price_for
 from test_metrics import naive_dtw
 

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastsmartway import DatasetError, load_r2r_ce
 from fastsmartway.episode import (
     habitat_forward,
     habitat_to_world,
@@ -18,6 +17,8 @@ from fastsmartway.episode import (
     world_to_habitat,
     yaw_to_habitat_rotation,
 )
+from fastsmartway.errors import DatasetError
+from fastsmartway.eval import load_r2r_ce
 
 DATA = Path(__file__).resolve().parent / "data"
 EPISODES = DATA / "r2r_ce_opennav100.json.gz"

@@ -20,7 +20,6 @@ from fake_server import FakeServer, completion
 from fastsmartway import (
     AuthenticationError,
     Completion,
-    DatasetError,
     DecisionParseError,
     FastSmartWayError,
     InvalidInputError,
@@ -29,19 +28,18 @@ from fastsmartway import (
     Navigator,
     OpenAIChat,
     PromptLibrary,
-    RecordingError,
-    ReplayMLLM,
     RetriesExhaustedError,
     RetryPolicy,
     ServerError,
     TemplateError,
     TraceError,
     Usage,
-    evaluate,
-    parse_initial,
-    parse_step,
     read_trace,
 )
+from fastsmartway.decisions import parse_initial, parse_step
+from fastsmartway.errors import DatasetError, RecordingError
+from fastsmartway.eval import evaluate
+from fastsmartway.replay import ReplayMLLM
 from fastsmartway.testing import FixedSensor, RecordingRobot, ScriptedMLLM
 
 INSTRUCTION = "Walk to the kitchen and stop by the sink."
@@ -415,7 +413,7 @@ def test_templates_are_sandboxed(tmp_path):
         "{% block user %}{{ cycler.__init__.__globals__.os.popen('echo hacked').read() }}"
         "{{ image(1) }}{% endblock %}"
     )
-    from fastsmartway import TaggingContext
+    from fastsmartway.render import TaggingContext
 
     library = PromptLibrary(template_dir=tmp_path)
     with pytest.raises(TemplateError):
@@ -427,7 +425,7 @@ def test_a_self_including_template_is_a_template_error(tmp_path):
     (tmp_path / "tagging.j2").write_text(
         "{% block user %}{% include 'tagging.j2' %}{{ image(1) }}{% endblock %}"
     )
-    from fastsmartway import TaggingContext
+    from fastsmartway.render import TaggingContext
 
     with pytest.raises(TemplateError, match="itself"):
         PromptLibrary(template_dir=tmp_path).render_tagging(

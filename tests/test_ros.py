@@ -236,7 +236,8 @@ def test_a_corrupt_sqlite_bag_is_a_dataset_error_naming_it(tmp_path, capsys):
     line and exits 2."""
     import random
 
-    from fastsmartway import DatasetError, cli
+    from fastsmartway import cli
+    from fastsmartway.errors import DatasetError
 
     bag = tmp_path / "bag"
     write_bag(bag, [scenes.render(WALL, CAMERA)] * 40)

@@ -25,15 +25,13 @@ from fastsmartway import (
     Move,
     ObstacleScan,
     Phase,
-    State,
     View,
-    corridor_clearance,
     describe_frontal,
-    parse_step,
     scan_obstacles,
-    transition,
 )
-from fastsmartway.clearance import merge_scans, remember_obstacles
+from fastsmartway.agent import State, transition
+from fastsmartway.clearance import corridor_clearance, merge_scans, remember_obstacles
+from fastsmartway.decisions import parse_step
 
 CAMERA = Intrinsics.from_hfov(96, 96, 90.0)
 YAWS = (30.0, 0.0, -30.0)

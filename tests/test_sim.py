@@ -248,7 +248,7 @@ def test_oracle_succeeds_on_procedural_episodes():
     episodes = sim.procedural_episodes(12, seed=100)
     from fastsmartway.factory import NavigatorFactory
 
-    report = fsw.evaluate(episodes, sim.ProceduralEnvironment, NavigatorFactory("oracle", fsw.AgentConfig(), {}),
+    report = fsw.eval.evaluate(episodes, sim.ProceduralEnvironment, NavigatorFactory("oracle", fsw.AgentConfig(), {}),
                           workers=2, progress=False)  # fmt: skip
     assert report.errors == 0
     assert report.aggregate["success"]["mean"] >= 0.9

@@ -26,9 +26,9 @@ from fastsmartway import (
     ServerError,
     TextPart,
     Usage,
-    parse_initial,
-    parse_step,
 )
+from fastsmartway.decisions import parse_initial, parse_step
+from fastsmartway.phases import ReplyRules
 from fastsmartway.reader import ReplyReader
 from fastsmartway.testing import FixedSensor, RecordingRobot, make_view
 
@@ -222,7 +222,7 @@ def test_action_is_known_before_the_history():
 def test_invalid_action_keys_raise_as_the_parser_does():
     """An unoffered option in the early keys: the same problems as the full parser's."""
     text = replies.step("A", 2, 1.0)
-    reader = ReplyReader("step", options="BCE")
+    reader = ReplyReader("step", ReplyRules(3, "BCE"))
     reader.feed(text)
     with pytest.raises(DecisionParseError) as early:
         reader.action()
@@ -436,8 +436,9 @@ def test_lean_profile_prompts_parses_and_merges():
     import dataclasses
 
     import prompt_fixtures as fx
-    from fastsmartway import PromptLibrary, Subgoal, UpdatedHistory
+    from fastsmartway import PromptLibrary
     from fastsmartway.agent import merge_progress
+    from fastsmartway.decisions import Subgoal, UpdatedHistory
 
     lean = PromptLibrary().render_step(
         dataclasses.replace(fx.step_context(**fx.ABLATIONS["both"]), profile="lean")

@@ -115,7 +115,7 @@ def test_observed_objects_in_a_step_prompt_are_those_of_the_steps_before():
 
 def test_the_run_counts_the_taggers_tokens_and_the_report_says_so(tmp_path):
     import fake_env
-    from fastsmartway import evaluate
+    from fastsmartway.eval import evaluate
     from fastsmartway.eval.costs import Price
 
     tags = json.dumps({"Image 1": [], "Image 2": [], "Image 3": []})

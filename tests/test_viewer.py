@@ -290,7 +290,8 @@ def test_a_map_file_reads_back_and_a_foreign_one_is_refused(tmp_path):
 
 def test_a_trace_that_cannot_be_drawn_is_listed_on_the_report_page(tmp_path):
     """Its row has no link, and the page says which trace got no page and why."""
-    from fastsmartway import AgentConfig, evaluate, sim
+    from fastsmartway import AgentConfig, sim
+    from fastsmartway.eval import evaluate
     from fastsmartway.factory import NavigatorFactory
     from fastsmartway.view import write_report_pages
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 import os
 import re
+import warnings
 from typing import Any
 
 from ._version import __version__ as __version__
@@ -56,13 +57,80 @@ for _name, _module in _MODULE_OF.items():
 del _name, _module
 
 
+_MOVED = {
+    "ACTION_OPTIONS": "actions",
+    "ActionOption": "actions",
+    "Clamp": "agent",
+    "Failure": "agent",
+    "State": "agent",
+    "Transition": "agent",
+    "transition": "agent",
+    "direction_label": "describe",
+    "spatial_sentence": "describe",
+    "CorridorLimit": "clearance",
+    "corridor_clearance": "clearance",
+    "DisambiguationContext": "render",
+    "InitialContext": "render",
+    "Observation": "render",
+    "StepContext": "render",
+    "TaggingContext": "render",
+    "reask": "render",
+    "UpdatedHistory": "decisions",
+    "Subgoal": "decisions",
+    "disambiguation_schema": "decisions",
+    "initial_schema": "decisions",
+    "step_schema": "decisions",
+    "parse_disambiguation": "decisions",
+    "parse_initial": "decisions",
+    "parse_step": "decisions",
+    "Environment": "eval",
+    "EpisodeRow": "eval",
+    "Report": "eval",
+    "evaluate": "eval",
+    "load_r2r_ce": "eval",
+    "run_episode": "eval",
+    "StreamTimings": "records",
+    "Trace": "records",
+    "TraceWriter": "records",
+    "ReplyRules": "phases",
+    "reply_keys": "phases",
+    "RecordingMLLM": "replay",
+    "ReplayMLLM": "replay",
+    "ReplyReader": "reader",
+    "CapReachedError": "errors",
+    "DatasetError": "errors",
+    "RecordingError": "errors",
+    "ReplayMissError": "errors",
+}
+"""Names the root exported until 0.2 and now serves from their modules only
+(``docs/architecture.md``, "The public surface"): still importable from here for one release,
+with a ``DeprecationWarning`` naming the new home."""
+
+_SUBPACKAGES = frozenset(
+    {"cli", "eval", "habitat", "robots", "sim", "testing", "topdown", "factory", "tasks"}
+    | set(_MODULE_OF.values())
+    | set(_MOVED.values())
+)
+"""Modules served as attributes on first use (``fastsmartway.eval.evaluate``)."""
+
+
 def __getattr__(name: str) -> Any:
     module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module 'fastsmartway' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+    if module is not None:
+        value = getattr(importlib.import_module(f".{module}", __name__), name)
+        globals()[name] = value
+        return value
+    if name in _MOVED:
+        home = f"fastsmartway.{_MOVED[name]}"
+        warnings.warn(
+            f"fastsmartway.{name} is deprecated and leaves the root in 0.4: import it from {home}",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(home), name)
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module 'fastsmartway' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:

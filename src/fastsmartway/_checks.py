@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -161,3 +162,18 @@ def loads_or_none(raw: str) -> Any:
         return json.loads(raw)
     except (ValueError, RecursionError):
         return None
+
+
+def renamed(module: str, name: str, table: dict[str, Any]) -> Any:
+    """A module ``__getattr__``'s answer for a name of 0.2 that ``table`` maps to its one
+    name now: that object, with a ``DeprecationWarning`` (the names go in 0.4).
+
+    Raises:
+        AttributeError: ``name`` is not in ``table`` (as a module without it would).
+    """
+    if name not in table:
+        raise AttributeError(f"module {module!r} has no attribute {name!r}")
+    new = table[name]
+    warnings.warn(f"{module}.{name} is deprecated: use {new.__name__}, which takes a scan too",
+                  DeprecationWarning, stacklevel=3)  # fmt: skip
+    return new

@@ -17,7 +17,7 @@ from . import _checks
 from .actions import ACTION_OPTIONS, OPTIONS
 from .camera import wrap_deg
 from .clearance import ObstacleScan, corridor_clearance
-from .decisions import StepDecision, UpdatedHistory
+from .decisions import FRONTAL_IMAGES, StepDecision, UpdatedHistory
 from .describe import DescriberConfig, SpatialDescription
 from .errors import Ending, InvalidInputError
 from .phases import PHASES, Decision, Phase, ReplyRules, spec_of
@@ -140,7 +140,7 @@ class AgentConfig:
             "anti_stuck_turn_deg",
             _checks.finite("AgentConfig.anti_stuck_turn_deg", self.anti_stuck_turn_deg),
         )
-        for name, count in (("frontal_yaws_deg", 3), ("panorama_yaws_deg", None)):
+        for name, count in (("frontal_yaws_deg", FRONTAL_IMAGES), ("panorama_yaws_deg", None)):
             value = getattr(self, name)
             if (
                 not isinstance(value, (tuple, list))
@@ -393,7 +393,7 @@ def settled_history(state: State, decision: Decision, config: AgentConfig) -> Up
     phase it applies to, the carried subgoals with the statuses the reply changed."""
     spec = spec_of(decision)
     history = spec.history(decision)
-    if config.reply_profile == "lean" and spec.profiled:
+    if config.reply_rules(spec.phase, spec.images).lean:  # the one rule of where lean applies
         history = merge_progress(state.history, history)
     return history
 

@@ -31,7 +31,6 @@ __all__ = [
     "ObstacleScan",
     "corridor_clearance",
     "merge_scans",
-    "obstacles_of",
     "remember_obstacles",
     "remembered",
     "scan_obstacles",
@@ -119,8 +118,11 @@ class ObstacleScan:
         return int(self.distance_m.shape[0])
 
 
-def scan_obstacles(views: Sequence[View], config: DescriberConfig | None = None) -> ObstacleScan:
-    """The per-column nearest obstacles of ``views``, pooled in the robot frame.
+def scan_obstacles(
+    views: Sequence[View] | ViewsScan, config: DescriberConfig | None = None
+) -> ObstacleScan:
+    """The per-column nearest obstacles of ``views`` (or of their :func:`scan_views` scan, the
+    one the describer used), pooled in the robot frame.
 
     The same column values the describer bins (obstacle band, bottom half,
     ``max_range_m`` of ``config``), over each view's whole width.
@@ -130,11 +132,7 @@ def scan_obstacles(views: Sequence[View], config: DescriberConfig | None = None)
             without depth, a camera too low for the obstacle band, or
             ``config`` is not a DescriberConfig.
     """
-    return obstacles_of(scan_views(views, config))
-
-
-def obstacles_of(scan: ViewsScan) -> ObstacleScan:
-    """:func:`scan_obstacles` of views already scanned (the scan the describer used)."""
+    scan = views if isinstance(views, ViewsScan) else scan_views(views, config)
     return ObstacleScan(
         np.degrees(scan.azimuth_rad),
         scan.distance_m,
@@ -417,3 +415,7 @@ def warm_clearance(config: DescriberConfig | None = None) -> None:
     config = DescriberConfig() if config is None else config
     corridor_clearance(scan_obstacles(frames, config), 0.0)
     MotionGuard(describer=config).check(1.0, frames[1], 0.0)
+
+
+def __getattr__(name: str) -> Any:  # 0.2's scan-taking name, for one release
+    return _checks.renamed(__name__, name, {"obstacles_of": scan_obstacles})

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, TypeVar
 
 from pydantic import (
@@ -27,23 +28,34 @@ from .actions import ACTION_OPTIONS, OPTIONS
 from .errors import DecisionParseError, InvalidInputError
 
 __all__ = [
+    "DISAMBIGUATION_FIELDS",
+    "FRONTAL_IMAGES",
+    "INITIAL_FIELDS",
     "MAX_NESTING",
     "MAX_REPLY_CHARS",
     "MAX_SAFE_DISTANCE_M",
+    "STEP_FIELDS",
     "DisambiguationDecision",
     "InitialDecision",
+    "ReplyField",
     "StepDecision",
     "Subgoal",
     "SubgoalStatus",
     "UpdatedHistory",
     "disambiguation_schema",
     "extract_json_object",
+    "fields_asked",
     "initial_schema",
     "parse_disambiguation",
     "parse_initial",
     "parse_step",
+    "reply_schema",
     "step_schema",
 ]
+
+FRONTAL_IMAGES = 3
+"""The images of a frontal step (1 = left, +30; 2 = front; 3 = right, -30): decided here once;
+the parser, the schema, the reader, the renderer and the agent's yaws read it."""
 
 SubgoalStatus = Literal["Completed", "In Progress", "Not Started"]
 STATUSES: tuple[str, ...] = ("Completed", "In Progress", "Not Started")
@@ -159,12 +171,12 @@ class StepDecision(_Checked):
     thought: str = Field(alias="Thought")
     prediction: str | None = Field(default=None, alias="Prediction")
     selected_image: int = Field(alias="Selected Image")
-    action_option: Literal["A", "B", "C", "D", "E"] = Field(alias="Action Option")
+    action_option: str = Field(alias="Action Option")
     degree: int | None = Field(alias="Degree")
     safe_distance: float = Field(alias="Safe Distance")
     confuse: bool | None = Field(default=None, alias="Confuse")
     updated_history: UpdatedHistory = Field(alias="Updated History")
-    _images: ClassVar[int] = 3
+    _images: ClassVar[int] = FRONTAL_IMAGES
 
     @field_validator("action_option")
     @classmethod
@@ -446,7 +458,7 @@ def parse_step(
         DecisionParseError: with ``.raw`` and ``.problems`` (one per violation).
     """
     context = {
-        "n_images": 3,
+        "n_images": FRONTAL_IMAGES,
         "options": _check_options(options),
         "fpbr": bool(fpbr),
         "disambiguation": bool(disambiguation),
@@ -499,24 +511,96 @@ def _schema(name: str, schema: dict[str, Any]) -> dict[str, Any]:
     return {"name": name, "strict": True, "schema": schema}
 
 
-def initial_schema(n_images: int = 12) -> dict[str, Any]:
-    """The ``json_schema`` entry of ``response_format`` for the first-step reply.
+@dataclass(frozen=True, slots=True)
+class ReplyField:
+    """One top-level key of a reply: its JSON Schema given the images shown and the options
+    offered, the mechanism it is asked with (``"fpbr"``: the step's Prediction,
+    ``"disambiguation"``: its Confuse; None: always), and whether it carries the history."""
 
-    Every object lists all its properties as required and forbids others,
-    as strict structured-output servers demand.
-    """
-    return _schema(
-        "initial_decision",
-        _object(
-            {
-                "Thought": _TEXT,
-                "Selected Image": _images(_check_n_images(n_images)),
-                "Safe Distance": _DISTANCE,
-                "Trajectory Summary": _TEXT,
-                "Instruction Progress": _progress(),
-            }
-        ),
-    )
+    key: str
+    value: Callable[[int, str], dict[str, Any]]
+    asked_with: str | None = None
+    history: bool = False
+
+
+def _text_value(n_images: int, options: str) -> dict[str, Any]:
+    return dict(_TEXT)
+
+
+def _image_value(n_images: int, options: str) -> dict[str, Any]:
+    return _images(_check_n_images(n_images))
+
+
+def _distance_value(n_images: int, options: str) -> dict[str, Any]:
+    return dict(_DISTANCE)
+
+
+def _option_value(n_images: int, options: str) -> dict[str, Any]:
+    return {"type": "string", "enum": list(_check_options(options))}
+
+
+def _degree_value(n_images: int, options: str) -> dict[str, Any]:
+    return {"type": ["integer", "null"], "minimum": 1, "maximum": 180}
+
+
+def _confuse_value(n_images: int, options: str) -> dict[str, Any]:
+    return {"type": "boolean"}
+
+
+_THOUGHT = ReplyField("Thought", _text_value)
+_SELECTED = ReplyField("Selected Image", _image_value)
+_SAFE = ReplyField("Safe Distance", _distance_value)
+_UPDATED = ReplyField("Updated History", lambda n, o: _history(), history=True)
+
+INITIAL_FIELDS: tuple[ReplyField, ...] = (
+    _THOUGHT, _SELECTED, _SAFE,
+    ReplyField("Trajectory Summary", _text_value, history=True),
+    ReplyField("Instruction Progress", lambda n, o: _progress(), history=True),
+)  # fmt: skip
+"""The first-step reply's keys, in the order the prompt asks for them."""
+STEP_FIELDS: tuple[ReplyField, ...] = (
+    _THOUGHT, ReplyField("Prediction", _text_value, asked_with="fpbr"), _SELECTED,
+    ReplyField("Action Option", _option_value), ReplyField("Degree", _degree_value), _SAFE,
+    ReplyField("Confuse", _confuse_value, asked_with="disambiguation"), _UPDATED,
+)  # fmt: skip
+"""A frontal step's reply keys (Prediction with FPBR, Confuse with Disambiguation)."""
+DISAMBIGUATION_FIELDS: tuple[ReplyField, ...] = (_THOUGHT, _SELECTED, _SAFE, _UPDATED)
+"""The Disambiguation reply's keys."""
+
+
+def fields_asked(
+    fields: Sequence[ReplyField], *, fpbr: bool = True, disambiguation: bool = True
+) -> tuple[ReplyField, ...]:
+    """The fields of a reply asked for with these mechanisms on or off, in order."""
+    on = {"fpbr": fpbr, "disambiguation": disambiguation}
+    return tuple(f for f in fields if f.asked_with is None or on[f.asked_with])
+
+
+def reply_schema(
+    name: str, fields: Sequence[ReplyField], n_images: int, options: str = OPTIONS
+) -> dict[str, Any]:
+    """The ``json_schema`` entry of ``response_format`` for a reply of ``fields`` (those asked):
+    every object lists all its properties as required and forbids others, as strict
+    structured-output servers demand."""
+    return _schema(name, _object({f.key: f.value(n_images, options) for f in fields}))
+
+
+def _check_model(model: type[BaseModel], fields: Sequence[ReplyField]) -> None:
+    """The typed model of a reply has exactly the field list's keys (a mismatch is a defect,
+    found at import)."""
+    aliases = {f.alias or name for name, f in model.model_fields.items()}
+    if aliases != {f.key for f in fields}:
+        raise RuntimeError(f"{model.__name__}: its keys {sorted(aliases)} are not its field list's")
+
+
+_check_model(InitialDecision, INITIAL_FIELDS)
+_check_model(StepDecision, STEP_FIELDS)
+_check_model(DisambiguationDecision, DISAMBIGUATION_FIELDS)
+
+
+def initial_schema(n_images: int = 12) -> dict[str, Any]:
+    """The ``json_schema`` entry of ``response_format`` for the first-step reply."""
+    return reply_schema("initial_decision", INITIAL_FIELDS, n_images)
 
 
 def step_schema(
@@ -527,29 +611,10 @@ def step_schema(
     ``Degree`` is nullable (``["integer", "null"]``); ``Prediction`` and
     ``Confuse`` appear only when FPBR and Disambiguation are on.
     """
-    properties: dict[str, Any] = {"Thought": _TEXT}
-    if fpbr:
-        properties["Prediction"] = _TEXT
-    properties["Selected Image"] = _images(3)
-    properties["Action Option"] = {"type": "string", "enum": list(_check_options(options))}
-    properties["Degree"] = {"type": ["integer", "null"], "minimum": 1, "maximum": 180}
-    properties["Safe Distance"] = _DISTANCE
-    if disambiguation:
-        properties["Confuse"] = {"type": "boolean"}
-    properties["Updated History"] = _history()
-    return _schema("step_decision", _object(properties))
+    asked = fields_asked(STEP_FIELDS, fpbr=fpbr, disambiguation=disambiguation)
+    return reply_schema("step_decision", asked, FRONTAL_IMAGES, options)
 
 
 def disambiguation_schema(n_images: int = 12) -> dict[str, Any]:
     """The ``json_schema`` entry of ``response_format`` for a Disambiguation reply."""
-    return _schema(
-        "disambiguation_decision",
-        _object(
-            {
-                "Thought": _TEXT,
-                "Selected Image": _images(_check_n_images(n_images)),
-                "Safe Distance": _DISTANCE,
-                "Updated History": _history(),
-            }
-        ),
-    )
+    return reply_schema("disambiguation_decision", DISAMBIGUATION_FIELDS, n_images)

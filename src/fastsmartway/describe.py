@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _kernels
-from ._checks import boolean, finite, integer
+from ._checks import boolean, finite, integer, renamed
 from .camera import Intrinsics, View, wrap_deg
 from .errors import InvalidInputError
 
@@ -34,8 +34,6 @@ __all__ = [
     "describe_frontal",
     "describe_panorama",
     "direction_label",
-    "frontal_description",
-    "panorama_description",
     "panorama_half_width_deg",
     "scan_views",
     "spatial_sentence",
@@ -456,10 +454,20 @@ def _frontal_layout(
     return layout
 
 
+def _scanned(views: Sequence[View] | ViewsScan, config: DescriberConfig | None) -> ViewsScan:
+    """``views`` scanned, or the scan itself (a scan keeps the config it was made with)."""
+    if isinstance(views, ViewsScan):
+        if config is not None and config != views.config:
+            raise InvalidInputError("config: a ViewsScan keeps its own config; pass None")
+        return views
+    return scan_views(views, config)
+
+
 def describe_frontal(
-    views: Sequence[View], config: DescriberConfig | None = None
+    views: Sequence[View] | ViewsScan, config: DescriberConfig | None = None
 ) -> SpatialDescription:
-    """Describe the frontal half-plane from a few depth views (the paper's L, F, R).
+    """Describe the frontal half-plane from a few depth views (the paper's L, F, R), or from
+    their :func:`scan_views` scan (the navigator scans once for the sentences and the clamp).
 
     Each view contributes its columns within ``frontal_crop_deg`` of its own
     yaw; the columns of all views are pooled by azimuth, and the span
@@ -481,11 +489,7 @@ def describe_frontal(
         InvalidInputError: ``views`` is empty, holds a non-View or a View
             without depth, or ``config`` is not a DescriberConfig.
     """
-    return frontal_description(scan_views(views, config))
-
-
-def frontal_description(scan: ViewsScan) -> SpatialDescription:
-    """:func:`describe_frontal` of views already scanned."""
+    scan = _scanned(views, config)
     config = scan.config
     means, mins = _kernels.frontal_bins(
         scan.azimuth_rad, scan.distance_m, scan.offset_rad, *config._frontal_args
@@ -504,9 +508,10 @@ def frontal_description(scan: ViewsScan) -> SpatialDescription:
 
 
 def describe_panorama(
-    views: Sequence[View], config: DescriberConfig | None = None
+    views: Sequence[View] | ViewsScan, config: DescriberConfig | None = None
 ) -> SpatialDescription:
-    """Describe each view of a panorama in one sentence (12 views in the paper).
+    """Describe each view of a panorama in one sentence (12 views in the paper), from the views
+    or their :func:`scan_views` scan.
 
     View ``i`` is summarised by the mean of its column values with data whose
     azimuth lies within ``panorama_half_width_deg`` of its yaw. Its label
@@ -518,32 +523,7 @@ def describe_panorama(
         InvalidInputError: ``views`` is empty, holds a non-View or a View
             without depth, or ``config`` is not a DescriberConfig.
     """
-    return panorama_description(scan_views(views, config))
-
-
-def panorama_half_width_deg(view: View, config: DescriberConfig) -> float:
-    """How far off its axis a panorama view's columns count, degrees: ``config``'s
-    ``panorama_half_width_deg`` when set, else the off-axis angle of the edge of the central
-    ``panorama_crop_fraction`` of the width, ``atan2(fraction * W / 2 / fx, cos pitch)`` (the
-    paper's columns [64, 192] of a 256-wide 90-degree view: 26.57). A column exactly on the
-    edge counts (the angle is widened by :data:`EDGE_TOLERANCE_DEG`, so float rounding of a
-    column's angle cannot decide it)."""
-    if config.panorama_half_width_deg is not None:
-        return config.panorama_half_width_deg
-    k = view.intrinsics
-    if k is None:
-        raise InvalidInputError("a panorama view needs its depth and Intrinsics, got None")
-    edge = config.panorama_crop_fraction * k.width / 2.0 / k.fx
-    angle = math.degrees(math.atan2(edge, math.cos(math.radians(view.pitch_deg))))
-    return angle + EDGE_TOLERANCE_DEG
-
-
-EDGE_TOLERANCE_DEG = 1e-6
-"""How far beyond the crop's edge a column still counts, degrees."""
-
-
-def panorama_description(scan: ViewsScan) -> SpatialDescription:
-    """:func:`describe_panorama` of views already scanned."""
+    scan = _scanned(views, config)
     config = scan.config
     views = scan.views
     halves = [panorama_half_width_deg(view, config) for view in views]
@@ -569,6 +549,27 @@ def panorama_description(scan: ViewsScan) -> SpatialDescription:
     return SpatialDescription("panorama", tuple(directions))
 
 
+def panorama_half_width_deg(view: View, config: DescriberConfig) -> float:
+    """How far off its axis a panorama view's columns count, degrees: ``config``'s
+    ``panorama_half_width_deg`` when set, else the off-axis angle of the edge of the central
+    ``panorama_crop_fraction`` of the width, ``atan2(fraction * W / 2 / fx, cos pitch)`` (the
+    paper's columns [64, 192] of a 256-wide 90-degree view: 26.57). A column exactly on the
+    edge counts (the angle is widened by :data:`EDGE_TOLERANCE_DEG`, so float rounding of a
+    column's angle cannot decide it)."""
+    if config.panorama_half_width_deg is not None:
+        return config.panorama_half_width_deg
+    k = view.intrinsics
+    if k is None:
+        raise InvalidInputError("a panorama view needs its depth and Intrinsics, got None")
+    edge = config.panorama_crop_fraction * k.width / 2.0 / k.fx
+    angle = math.degrees(math.atan2(edge, math.cos(math.radians(view.pitch_deg))))
+    return angle + EDGE_TOLERANCE_DEG
+
+
+EDGE_TOLERANCE_DEG = 1e-6
+"""How far beyond the crop's edge a column still counts, degrees."""
+
+
 def warm_kernels(config: DescriberConfig | None = None) -> None:
     """Compile the describer's kernels, or load them from numba's disk cache.
 
@@ -588,3 +589,8 @@ def warm_kernels(config: DescriberConfig | None = None) -> None:
     describe_panorama(
         [View(depth=depth, intrinsics=intrinsics, yaw_deg=30.0 * i) for i in range(12)], config
     )
+
+
+def __getattr__(name: str) -> Any:  # 0.2's scan-taking names, for one release
+    renames = {"frontal_description": describe_frontal, "panorama_description": describe_panorama}
+    return renamed(__name__, name, renames)

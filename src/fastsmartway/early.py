@@ -167,10 +167,7 @@ class Decider:
     ) -> tuple[Decided | None, Streamed]:
         """Stream the reply; when its action keys started the motion, wait for the motion and
         the reply and return the settled step, else None and what the stream gave."""
-        reader = ReplyReader(
-            spec.phase, options=rules.options, fpbr=rules.fpbr,
-            disambiguation=rules.disambiguation, n_images=rules.n_images, lean=rules.lean,
-        )  # fmt: skip
+        reader = ReplyReader(spec.phase, rules)
         motion: list[Task[Acted]] = []
         early: list[tuple[Decision, Transition]] = []
         failed = threading.Event()  # a fault of the early motion ends the stream at once

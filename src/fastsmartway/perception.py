@@ -11,12 +11,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from .camera import View, wrap_deg
-from .clearance import ObstacleScan, obstacles_of
+from .clearance import ObstacleScan, scan_obstacles
 from .describe import (
     DescriberConfig,
     SpatialDescription,
-    frontal_description,
-    panorama_description,
+    describe_frontal,
+    describe_panorama,
     scan_views,
 )
 from .errors import Ending, InvalidInputError, ending_of
@@ -152,8 +152,8 @@ def perceive(
         # one scan of every column of every view serves the sentences and the safety clamp
         # (docs/safety.md)
         scan = scan_views(views, describer)
-        describe = panorama_description if panorama else frontal_description
-        description, obstacles = describe(scan), obstacles_of(scan)
+        describe = describe_panorama if panorama else describe_frontal
+        description, obstacles = describe(scan), scan_obstacles(scan)
     except InvalidInputError as err:
         raise PerceptionError(
             f"sensor error: unusable views: {err}", type(err).__name__,

@@ -18,16 +18,20 @@ from typing import Any
 from . import _checks
 from .actions import OPTIONS
 from .decisions import (
+    DISAMBIGUATION_FIELDS,
+    FRONTAL_IMAGES,
+    INITIAL_FIELDS,
+    STEP_FIELDS,
     DisambiguationDecision,
     InitialDecision,
+    ReplyField,
     StepDecision,
     UpdatedHistory,
-    disambiguation_schema,
-    initial_schema,
+    fields_asked,
     parse_disambiguation,
     parse_initial,
     parse_step,
-    step_schema,
+    reply_schema,
 )
 from .errors import InvalidInputError
 
@@ -109,26 +113,6 @@ class ReplyRules:
             _checks.boolean(f"ReplyRules.{name}", getattr(self, name))
 
 
-def _initial_keys(rules: ReplyRules) -> tuple[str, ...]:
-    return ("Thought", "Selected Image", "Safe Distance", "Trajectory Summary",
-            "Instruction Progress")  # fmt: skip
-
-
-def _disambiguation_keys(rules: ReplyRules) -> tuple[str, ...]:
-    return ("Thought", "Selected Image", "Safe Distance", "Updated History")
-
-
-def _step_keys(rules: ReplyRules) -> tuple[str, ...]:
-    keys = ["Thought"]
-    if rules.fpbr:
-        keys.append("Prediction")
-    keys += ["Selected Image", "Action Option", "Degree", "Safe Distance"]
-    if rules.disambiguation:
-        keys.append("Confuse")
-    keys.append("Updated History")
-    return tuple(keys)
-
-
 def _initial_history(decision: Any) -> UpdatedHistory:
     return UpdatedHistory(
         trajectory_summary=decision.trajectory_summary,
@@ -151,7 +135,10 @@ class PhaseSpec:
         template: the Jinja template that renders its prompt.
         decision_type: the parsed reply's type.
         profiled: the reply profile (``"lean"``) applies to it.
-        history_keys: the reply keys that carry the history, not the action.
+        fields: the reply's keys, one list (``decisions.INITIAL_FIELDS``, ...): the reply keys,
+            the action and history keys and the JSON Schema all derive from it, and the typed
+            decision model is checked against it at import.
+        schema_name: the JSON Schema's ``name``.
     """
 
     phase: Phase
@@ -159,10 +146,9 @@ class PhaseSpec:
     template: str
     decision_type: type[Decision]
     profiled: bool
-    history_keys: tuple[str, ...]
-    _keys: Callable[[ReplyRules], tuple[str, ...]]
+    fields: tuple[ReplyField, ...]
+    schema_name: str
     _parse: Callable[[str, ReplyRules], Decision]
-    _schema: Callable[[ReplyRules], dict[str, Any]]
     _history: Callable[[Any], UpdatedHistory]
 
     @property
@@ -170,13 +156,27 @@ class PhaseSpec:
         """The phase's one spelling (records, prompts, traces)."""
         return self.phase.value
 
+    @property
+    def images(self) -> int:
+        """The images a reply of this phase is judged against by default: the frontal step's
+        three (``decisions.FRONTAL_IMAGES``), a panorama's twelve."""
+        return 12 if self.panorama else FRONTAL_IMAGES
+
+    @property
+    def history_keys(self) -> tuple[str, ...]:
+        """The reply keys that carry the history, not the action."""
+        return tuple(f.key for f in self.fields if f.history)
+
+    def _asked(self, rules: ReplyRules) -> tuple[ReplyField, ...]:
+        return fields_asked(self.fields, fpbr=rules.fpbr, disambiguation=rules.disambiguation)
+
     def reply_keys(self, rules: ReplyRules) -> tuple[str, ...]:
         """The reply's top-level keys, in the order the prompt asks for them."""
-        return self._keys(rules)
+        return tuple(f.key for f in self._asked(rules))
 
     def action_keys(self, rules: ReplyRules) -> tuple[str, ...]:
         """The keys that decide the motion: every key before the history keys."""
-        return tuple(k for k in self._keys(rules) if k not in self.history_keys)
+        return tuple(f.key for f in self._asked(rules) if not f.history)
 
     def parse(self, text: str, rules: ReplyRules) -> Decision:
         """The reply parsed strictly against ``rules``.
@@ -202,7 +202,7 @@ class PhaseSpec:
 
     def schema(self, rules: ReplyRules) -> dict[str, Any]:
         """The ``json_schema`` entry of ``response_format`` for the reply."""
-        return self._schema(rules)
+        return reply_schema(self.schema_name, self._asked(rules), rules.n_images, rules.options)
 
     def history(self, decision: Decision) -> UpdatedHistory:
         """The history the decision carries, as the reply gave it (before any lean merge)."""
@@ -218,29 +218,25 @@ class PhaseSpec:
         return {**action, **history}
 
 
-_HISTORY = ("Updated History",)
 PHASES: Mapping[Phase, PhaseSpec] = MappingProxyType(
     {
         Phase.INITIAL: PhaseSpec(
-            Phase.INITIAL, True, "initial.j2", InitialDecision, False,
-            ("Trajectory Summary", "Instruction Progress"), _initial_keys,
-            lambda text, r: parse_initial(text, n_images=r.n_images),
-            lambda r: initial_schema(r.n_images), _initial_history,
+            Phase.INITIAL, True, "initial.j2", InitialDecision, False, INITIAL_FIELDS,
+            "initial_decision", lambda text, r: parse_initial(text, n_images=r.n_images),
+            _initial_history,
         ),
         Phase.STEP: PhaseSpec(
-            Phase.STEP, False, "step.j2", StepDecision, True, _HISTORY, _step_keys,
+            Phase.STEP, False, "step.j2", StepDecision, True, STEP_FIELDS, "step_decision",
             lambda text, r: parse_step(
                 text, options=r.options, fpbr=r.fpbr, disambiguation=r.disambiguation,
                 lean=r.lean,
             ),
-            lambda r: step_schema(r.options, fpbr=r.fpbr, disambiguation=r.disambiguation),
             _updated_history,
         ),
         Phase.DISAMBIGUATION: PhaseSpec(
             Phase.DISAMBIGUATION, True, "disambiguation.j2", DisambiguationDecision, False,
-            _HISTORY, _disambiguation_keys,
-            lambda text, r: parse_disambiguation(text, n_images=r.n_images),
-            lambda r: disambiguation_schema(r.n_images), _updated_history,
+            DISAMBIGUATION_FIELDS, "disambiguation_decision",
+            lambda text, r: parse_disambiguation(text, n_images=r.n_images), _updated_history,
         ),
     }
 )  # fmt: skip

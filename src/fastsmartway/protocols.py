@@ -25,6 +25,8 @@ __all__ = [
     "Command",
     "Completion",
     "CompletionStream",
+    "DensePath",
+    "Environment",
     "Interruptible",
     "MotionResult",
     "Move",
@@ -36,10 +38,13 @@ __all__ = [
     "Stop",
     "StreamingMLLM",
     "Tagger",
+    "TopDownViewer",
     "Usage",
+    "Vec3",
 ]
 
 Image = npt.NDArray[np.uint8] | bytes
+Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,3 +265,46 @@ class NoTagger:
 
     def __repr__(self) -> str:
         return "NoTagger()"
+
+
+@runtime_checkable
+class Environment(Protocol):
+    """What an evaluation runs episodes in, one at a time: a simulator, or a real building with
+    a position tracker.
+
+    ``reset(episode)`` places the agent at the episode's start (a
+    :class:`~fastsmartway.Episode`); ``sensor`` and ``robot`` are what the navigator drives;
+    ``position()`` is the agent's position in the episode's coordinates (habitat coordinates for
+    R2R-CE), read after every step; ``geodesic_distance(a, b)`` is the shortest walkable
+    distance between two positions (metres). Optional parts: :class:`DensePath` and
+    :class:`TopDownViewer`.
+    """
+
+    @property
+    def sensor(self) -> Sensor: ...
+
+    @property
+    def robot(self) -> Robot: ...
+
+    def reset(self, episode: Any) -> None: ...
+
+    def position(self) -> Vec3: ...
+
+    def geodesic_distance(self, a: Vec3, b: Vec3) -> float: ...
+
+
+@runtime_checkable
+class DensePath(Protocol):
+    """Optional for an :class:`Environment`: every position the agent passed through since the
+    reset, at most 0.25 m apart, as VLN-CE records low-level steps (the metrics then score this
+    dense path rather than the positions after each decision)."""
+
+    def path(self) -> list[Vec3]: ...
+
+
+@runtime_checkable
+class TopDownViewer(Protocol):
+    """Optional for an :class:`Environment`: the navigable area as a
+    :class:`fastsmartway.topdown.TopDownView` (the episode map's background)."""
+
+    def top_down_view(self) -> Any: ...

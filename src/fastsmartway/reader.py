@@ -8,9 +8,8 @@ import json
 from typing import Any
 
 from ._checks import loads_or_none
-from .actions import OPTIONS
 from .decisions import MAX_REPLY_CHARS
-from .errors import DecisionParseError
+from .errors import DecisionParseError, InvalidInputError
 from .phases import PHASES, Decision, Phase, ReplyRules, phase_named
 
 __all__ = ["ReplyReader"]
@@ -34,30 +33,20 @@ class ReplyReader:
 
     Args:
         phase: a decision :class:`~fastsmartway.Phase` or its name.
-        options, fpbr, disambiguation, n_images, lean: what was offered, as
-            :class:`~fastsmartway.phases.ReplyRules` (``n_images`` defaults to
-            3 for a step and 12 for a panorama).
+        rules: what was shown and asked (:class:`~fastsmartway.phases.ReplyRules`, as
+            ``AgentConfig.reply_rules`` gives them: the lean profile already applied only where
+            the phase table says); by default the phase's images (``PhaseSpec.images``) with
+            every option and mechanism on.
 
     Raises:
-        InvalidInputError: an unknown phase or bad options.
+        InvalidInputError: an unknown phase, or rules that are not ReplyRules.
     """
 
-    def __init__(
-        self,
-        phase: Phase | str,
-        *,
-        options: str = OPTIONS,
-        fpbr: bool = True,
-        disambiguation: bool = True,
-        n_images: int | None = None,
-        lean: bool = False,
-    ) -> None:
+    def __init__(self, phase: Phase | str, rules: ReplyRules | None = None) -> None:
         self.spec = PHASES[phase_named(phase)]
-        if n_images is None:
-            n_images = 12 if self.spec.panorama else 3
-        self.rules = ReplyRules(
-            n_images, options, bool(fpbr), bool(disambiguation), bool(lean) and self.spec.profiled
-        )
+        if rules is not None and not isinstance(rules, ReplyRules):
+            raise InvalidInputError(f"rules: expected ReplyRules, got {type(rules).__name__}")
+        self.rules = ReplyRules(self.spec.images) if rules is None else rules
         self.phase = self.spec.phase
         self.keys = self.spec.reply_keys(self.rules)
         self.action_keys = self.spec.action_keys(self.rules)

@@ -1,7 +1,9 @@
 """Rendering the navigation prompts from Jinja templates: typed context in, :class:`Prompt` out.
 
-Rendering is pure: the same context gives the same prompt, nothing is read
-but the templates, nothing is written. Templates live in the top-level
+Rendering is deterministic, not pure: the same context and templates give the same prompt and
+nothing is written, but a :class:`PromptLibrary` reads its template files (Jinja's loader caches
+them) and each render counts its ``range()`` items in a thread-local budget (reset at the start
+of every render, so concurrent renders in other threads do not share it). Templates live in the top-level
 ``prompts/`` folder of the repository (shipped as ``fastsmartway/prompts``);
 ``PromptLibrary(template_dir=...)`` lets a user override any of them.
 """
@@ -27,7 +29,7 @@ import numpy.typing as npt
 from .actions import ACTION_OPTIONS, OPTIONS
 from .camera import View
 from .chat import ImagePart, Message, Part, Prompt, TextPart
-from .decisions import Subgoal, UpdatedHistory
+from .decisions import FRONTAL_IMAGES, Subgoal, UpdatedHistory
 from .describe import SpatialDescription, direction_label
 from .errors import DecisionParseError, InvalidInputError, TemplateError
 from .phases import PHASES, TAGGING, Phase, ReplyRules
@@ -455,9 +457,9 @@ class PromptLibrary:
             raise InvalidInputError(
                 f"StepContext.profile: expected 'paper' or 'lean', got {context.profile!r}"
             )
-        if len(context.observation.images) != 3:
+        if len(context.observation.images) != FRONTAL_IMAGES:
             raise InvalidInputError(
-                f"StepContext.observation: expected 3 frontal images, got {len(context.observation.images)}"
+                f"StepContext.observation: expected {FRONTAL_IMAGES} frontal images, got {len(context.observation.images)}"
             )
         variables = self._common(context, Phase.STEP, options)
         summary, progress = self._progress(context.history)
@@ -470,7 +472,7 @@ class PromptLibrary:
             trajectory_summary=summary,
             instruction_progress=progress,
         )
-        rules = ReplyRules(3, fpbr=bool(variables["prediction"]),
+        rules = ReplyRules(FRONTAL_IMAGES, fpbr=bool(variables["prediction"]),
                            disambiguation=bool(context.disambiguation))  # fmt: skip
         return self._phase_prompt(Phase.STEP, variables, context.observation, rules)
 

@@ -20,13 +20,13 @@ import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 from .. import _checks
 from ..episode import Episode
 from ..errors import CapReachedError, InvalidInputError
 from ..navigator import Navigator
-from ..protocols import Robot, Sensor, Usage
+from ..protocols import DensePath, Environment, TopDownViewer, Usage, Vec3
 from ..records import EpisodeResult, StepRecord, sum_usage
 from ..topdown import EpisodeMap, write_episode_map
 from . import metrics
@@ -39,35 +39,15 @@ from .scoring import Scoring, score_path
 
 log = logging.getLogger("fastsmartway.eval")
 
-__all__ = ["Environment", "EpisodeRow", "Report", "Scoring", "evaluate", "run_episode"]
-
-Vec3 = tuple[float, float, float]
-
-
-@runtime_checkable
-class Environment(Protocol):
-    """One episode at a time: a simulator, or a real building with a position tracker.
-
-    ``reset(episode)`` places the agent at the episode's start; ``sensor`` and
-    ``robot`` are what the navigator drives; ``position()`` is the agent's
-    position in the episode's coordinates (habitat coordinates for R2R-CE),
-    read after every step; ``geodesic_distance(a, b)`` is the shortest
-    walkable distance between two positions (metres). Optional: ``path()``, every position
-    passed through (the dense path the metrics use), and ``top_down_view()``, the navigable
-    area as a :class:`~fastsmartway.topdown.TopDownView` (the episode map's background).
-    """
-
-    @property
-    def sensor(self) -> Sensor: ...
-
-    @property
-    def robot(self) -> Robot: ...
-
-    def reset(self, episode: Episode) -> None: ...
-
-    def position(self) -> Vec3: ...
-
-    def geodesic_distance(self, a: Vec3, b: Vec3) -> float: ...
+__all__ = [
+    "Environment",
+    "EpisodeRow",
+    "EpisodeWalk",
+    "Report",
+    "Scoring",
+    "evaluate",
+    "run_episode",
+]
 
 
 def measure_of(env: Environment, scoring: Scoring) -> Callable[[Any, Any], float]:
@@ -176,9 +156,8 @@ class EpisodeWalk:
         finally:
             navigator.close()
         self.endpoints = list(self.positions)
-        dense = getattr(env, "path", None)
-        if callable(dense):
-            self.positions = [tuple(p) for p in dense()]
+        if isinstance(env, DensePath):
+            self.positions = [tuple(p) for p in env.path()]  # type: ignore[misc]
         return navigator.result()
 
 
@@ -187,10 +166,9 @@ def _write_map(trace: Path, episode: Episode, env: Environment, walk: EpisodeWal
     taken, and the environment's top-down view when it has one; a view that fails leaves the
     map without it and the map says why (the run's score never depends on its map)."""
     view, why = None, "the environment offers no top-down view"
-    make_view = getattr(env, "top_down_view", None)
-    if callable(make_view):
+    if isinstance(env, TopDownViewer):
         try:
-            view, why = make_view(), ""
+            view, why = env.top_down_view(), ""
         except Exception as err:  # recorded in the map, which the episode page shows
             why = f"the top-down view failed: {type(err).__name__}: {err}"
             log.warning("episode %s: %s", episode.episode_id, why)

@@ -1,7 +1,8 @@
 """R2R-CE episodes in habitat through a :class:`~fastsmartway.habitat.backend.HabitatBackend`.
 
 :class:`HabitatEnvironment` is the evaluation's ``Environment`` and the navigator's ``Sensor``
-and ``Robot`` at once. Everything here is pure logic over the backend's few calls: scene paths,
+and ``Robot`` at once: a stateful class (the current episode, the agent's pose, the dense path
+it has driven) whose only IO is the backend's few calls. What it adds to them: scene paths,
 habitat's frame (``docs/conventions.md``), the peers' high-to-low motion (the turn set directly,
 forward in 0.25 m steps with the navmesh's ``try_step``, collisions, every position recorded),
 and geodesic distances.
