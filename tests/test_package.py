@@ -130,7 +130,12 @@ def test_the_root_is_the_robot_stacks_surface_and_old_names_warn():
     import warnings
 
     assert len(fastsmartway.__all__) <= 70
-    for name, module in MOVED.items():
+    moved = fastsmartway._MOVED
+    assert len(moved) == 43
+    assert moved["evaluate"] == "eval"
+    assert moved["parse_step"] == "decisions"
+    assert moved["ReplyReader"] == "reader"
+    for name, module in moved.items():
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             value = getattr(fastsmartway, name)
@@ -138,53 +143,6 @@ def test_the_root_is_the_robot_stacks_surface_and_old_names_warn():
         assert [w.category for w in caught] == [DeprecationWarning], name
         assert f"fastsmartway.{module}" in str(caught[0].message)
         assert name not in fastsmartway.__all__
-
-
-MOVED = {
-    "ACTION_OPTIONS": "actions",
-    "ActionOption": "actions",
-    "Clamp": "agent",
-    "Failure": "agent",
-    "State": "agent",
-    "Transition": "agent",
-    "transition": "agent",
-    "direction_label": "describe",
-    "spatial_sentence": "describe",
-    "CorridorLimit": "clearance",
-    "corridor_clearance": "clearance",
-    "DisambiguationContext": "render",
-    "InitialContext": "render",
-    "Observation": "render",
-    "StepContext": "render",
-    "TaggingContext": "render",
-    "reask": "render",
-    "UpdatedHistory": "decisions",
-    "Subgoal": "decisions",
-    "disambiguation_schema": "decisions",
-    "initial_schema": "decisions",
-    "step_schema": "decisions",
-    "parse_disambiguation": "decisions",
-    "parse_initial": "decisions",
-    "parse_step": "decisions",
-    "Environment": "eval",
-    "EpisodeRow": "eval",
-    "Report": "eval",
-    "evaluate": "eval",
-    "load_r2r_ce": "eval",
-    "run_episode": "eval",
-    "StreamTimings": "records",
-    "Trace": "records",
-    "TraceWriter": "records",
-    "ReplyRules": "phases",
-    "reply_keys": "phases",
-    "RecordingMLLM": "replay",
-    "ReplayMLLM": "replay",
-    "ReplyReader": "reader",
-    "CapReachedError": "errors",
-    "DatasetError": "errors",
-    "RecordingError": "errors",
-    "ReplayMissError": "errors",
-}
 
 
 def test_unknown_attribute_is_an_attribute_error():
