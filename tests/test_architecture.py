@@ -24,6 +24,7 @@ RANKS: dict[str, int] = {
     "actions": 6,
     "chat": 7,
     "decisions": 8,
+    "extraction": 8,
     "phases": 9,
     "reader": 10,
     "render": 10,
