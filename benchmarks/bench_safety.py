@@ -47,7 +47,9 @@ def main() -> None:
         "describe_frontal (3 views, baseline)": lambda: fsw.describe_frontal(frontal),
         "MotionGuard.check (1 frame)": lambda: guard.check(2.0, frame, 0.5),
         "clamp: scan 3 views + memory + corridor": clamp,
-        "corridor_clearance only (merged scan)": lambda: fsw.clearance.corridor_clearance(merged, 15.0),
+        "corridor_clearance only (merged scan)": lambda: fsw.clearance.corridor_clearance(
+            merged, 15.0
+        ),
     }
     baseline = []
     results: dict[str, list[float]] = {name: [] for name in rows}

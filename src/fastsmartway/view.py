@@ -11,6 +11,7 @@ import base64
 import hashlib
 import html
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -394,6 +395,11 @@ def report_page(report: Any, pages: dict[str, str], failed: dict[str, str] | Non
     means = "".join(
         f"<td>{report.aggregate.get(m, {}).get('mean', float('nan')):.4f}</td>" for m in metrics
     )
+    intervals = "".join(
+        "<td>[{:.4f}, {:.4f}]</td>".format(*report.aggregate.get(m, {}).get("ci95", [math.nan] * 2))
+        for m in metrics
+    )
+    resolvable = _e(report.resolvable() or "")
     rules = "".join(
         f"<tr><th>{_e(name)}</th><td>{v['success']:.4f}</td><td>{v['spl']:.4f}</td>"
         f"<td>{v['sdtw']:.4f}</td></tr>"
@@ -420,7 +426,8 @@ tr.error td{{background:#fff0f0}}</style></head>
 <body><header><h1>{_e(title)}</h1><p>{report.finished} finished, {report.errors} errors (not
 scored); headline rule: {_e(report.protocol or "custom")}; DTW {_e(report.dtw)}.</p></header>
 <main><h2>Metrics (fractions; NE and TL in metres)</h2>
-<table><tr>{head}</tr><tr>{means}</tr></table>
+<table><tr><th></th>{head}</tr><tr><th>mean</th>{means}</tr>
+<tr><th>95% interval</th>{intervals}</tr></table><p class="note">{resolvable}</p>
 <h2>Under both success rules, from the same rows</h2>
 <table><tr><th>rule</th><th>SR</th><th>SPL</th><th>SDTW</th></tr>{rules}</table>
 <h2>Figures</h2>{_figures(report.rows)}
@@ -448,4 +455,88 @@ def write_report_pages(report: Any, folder: str | Path) -> Path:
             pages[row.trace] = page.relative_to(out).as_posix()
     path = out / "report.html"
     path.write_text(report_page(report, pages, failed), encoding="utf-8")
+    return path
+
+
+def _compare_figures(comparisons: list[dict[str, Any]], labels: dict[str, str]) -> str:
+    """The per-metric differences with their intervals, and the per-episode outcome changes,
+    as inline SVG (the ``plots`` extra), or a line saying how to get them."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return ('<p class="note">Figures need matplotlib: pip install '
+                "'fastsmartway[plots]'.</p>")  # fmt: skip
+    import io
+
+    figures = []
+    for c in comparisons:
+        names = [n for n in c["metrics"] if n not in ("navigation_error", "path_length")]
+        fig, (left, right) = plt.subplots(1, 2, figsize=(8.4, 2.9))
+        diffs = [c["metrics"][n]["diff"] * 100 for n in names]
+        lows = [d - c["metrics"][n]["ci95"][0] * 100 for d, n in zip(diffs, names, strict=True)]
+        highs = [c["metrics"][n]["ci95"][1] * 100 - d for d, n in zip(diffs, names, strict=True)]
+        left.errorbar(range(len(names)), diffs, yerr=[lows, highs], fmt="o", color="#2a7ae2",
+                      capsize=4)  # fmt: skip
+        left.axhline(0.0, color="#888", linewidth=0.8)
+        left.set_xticks(range(len(names)), [labels[n] for n in names])
+        left.set_title("B - A (x100), 95% intervals")
+        mc = c["metrics"].get("success", {}).get("mcnemar", {"a_only": 0, "b_only": 0})
+        right.bar(["succeeds only in A", "succeeds only in B"], [mc["a_only"], mc["b_only"]],
+                  color=["#c0392b", "#27ae60"])  # fmt: skip
+        right.set_title(f"per-episode outcome changes ({c['pairs']} pairs)")
+        right.set_ylabel("episodes")
+        fig.tight_layout()
+        buffer = io.StringIO()
+        fig.savefig(buffer, format="svg")
+        plt.close(fig)
+        svg = buffer.getvalue()
+        figures.append(f'<div class="figure wide">{svg[svg.index("<svg") :]}</div>')
+    return "".join(figures)
+
+
+def compare_page(
+    result: dict[str, Any], comparisons: list[dict[str, Any]], labels: dict[str, str]
+) -> str:
+    """``compare.html``: self-contained (inline style and SVG, no request beyond the page)."""
+    sections = []
+    for c in comparisons:
+        a, b = c["folders"]
+        rows = []
+        for name, m in c["metrics"].items():
+            k = 1.0 if name in ("navigation_error", "path_length") else 100.0
+            rows.append(
+                f"<tr><th>{_e(labels[name])}</th><td>{m['a'] * k:.2f}</td><td>{m['b'] * k:.2f}"
+                f"</td><td>{m['diff'] * k:+.2f} [{m['ci95'][0] * k:+.2f}, {m['ci95'][1] * k:+.2f}]"
+                "</td></tr>"
+            )
+        mc = c["metrics"].get("success", {}).get("mcnemar")
+        test = (f"<p>McNemar (success): {mc['a_only']} only in A, {mc['b_only']} only in B; "
+                f"exact two-sided p = {mc['p']:.4g}.</p>") if mc else ""  # fmt: skip
+        notes = "".join(f"<li>{_e(n)}</li>" for n in c["notes"])
+        sections.append(
+            f"<section><h2>{_e(b)} against {_e(a)}</h2><p>{c['pairs']} pairs.</p>"
+            "<table><tr><th>metric</th><th>A</th><th>B</th><th>B - A [95% interval]</th></tr>"
+            f"{''.join(rows)}</table>{test}<ul>{notes}</ul></section>"
+        )
+    title = f"fastsmartway comparison: {len(result['folders'])} folders"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>
+<style>{_STYLE} .figure.wide{{width:860px}} .figure svg{{width:100%;height:auto}}</style></head>
+<body><header><h1>{_e(title)}</h1><p>SR, SPL, nDTW, SDTW, OSR x100; NE and TL in metres; pairs
+matched by episode and run; intervals: a paired bootstrap over episodes (docs/evaluation.md,
+"Comparing runs").</p></header>
+<main>{"".join(sections)}<h2>Figures</h2>{_compare_figures(comparisons, labels)}</main>
+</body></html>
+"""
+
+
+def write_compare_page(result: dict[str, Any], out: str | Path) -> Path:
+    """``compare.html`` into ``out`` for ``compare.json``'s content."""
+    from .eval.compare import LABELS, comparisons_of
+
+    path = Path(out) / "compare.html"
+    path.write_text(compare_page(result, comparisons_of(result), LABELS), encoding="utf-8")
     return path

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from .common import CommandError, Parser
+from .compare import compare_parser, run_compare
 from .demo import demo_parser, run_demo
 from .describe import describe_parser, run_describe
 from .evaluate import eval_parser, run_eval
@@ -34,8 +35,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"fastsmartway {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for add in (demo_parser, eval_parser, describe_parser, prompt_parser, robot_parsers,
-                tools_parsers):  # fmt: skip
+    for add in (demo_parser, eval_parser, compare_parser, describe_parser, prompt_parser,
+                robot_parsers, tools_parsers):  # fmt: skip
         add(commands)
     return parser
 
@@ -83,6 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handlers = {
         "demo": run_demo,
         "eval": run_eval,
+        "compare": run_compare,
         "describe": run_describe,
         "prompt": run_prompt,
         "warmup": run_warmup,

@@ -28,6 +28,7 @@ __all__ = [
     "openai_kwargs",
     "out_folder",
     "print_step",
+    "sampling",
     "streams",
     "tagger_flags",
     "tagger_name",
@@ -153,6 +154,18 @@ def streams(choice: str, openai: dict[str, Any]) -> bool:
 
     with OpenAIChat.from_env(**openai) as chat:
         return chat.streaming
+
+
+def sampling(choice: str, openai: dict[str, Any]) -> dict[str, Any]:
+    """The model's sampling parameters as the requests carry them (temperature, top_p, seed;
+    None where the request does not set one), for the results' settings; empty for the
+    baselines, which do not sample."""
+    if choice != "openai":
+        return {}
+    from ..client import OpenAIChat
+
+    with OpenAIChat.from_env(**openai) as chat:
+        return {"temperature": chat.temperature, "top_p": None, "seed": chat.seed}
 
 
 def tagger_name(args: argparse.Namespace) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -23,13 +24,14 @@ from .common import (
     mllm_flags,
     openai_kwargs,
     out_folder,
+    sampling,
     streams,
     tagger_flags,
     tagger_name,
     tagging_choice,
 )
 
-__all__ = ["eval_parser", "run_eval"]
+__all__ = ["eval_parser", "run_arm", "run_eval", "status_of"]
 
 
 def eval_parser(commands: Any) -> None:
@@ -37,7 +39,7 @@ def eval_parser(commands: Any) -> None:
     ev.add_argument(
         "--episodes", type=int, help="number of episodes (default 20 procedural; all of R2R-CE)"
     )
-    ev.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
+    _pinning_flags(ev)
     ev.add_argument(
         "--runs", type=int, default=1, help="repeated runs of every episode (default 1)"
     )
@@ -90,6 +92,31 @@ def eval_parser(commands: Any) -> None:
         "the server can cache; docs/latency.md)",
     )  # fmt: skip
     agent_flags(ev)
+
+
+def _pinning_flags(ev: argparse.ArgumentParser) -> None:
+    ev.add_argument(
+        "--seed", type=int, default=None,
+        help="first scene seed (default 0); given, also the model's sampling seed (servers that "
+        "take one, as the OpenAI API does), recorded in the results' settings",
+    )  # fmt: skip
+    ev.add_argument(
+        "--ablate", metavar="SWITCH,...", type=_switches,
+        help="run the full configuration and arms with these switches off (fpbr, "
+        "disambiguation: each alone and all together), each in OUT/<arm>/, then OUT/compare.*",
+    )  # fmt: skip
+
+
+def _switches(text: str) -> tuple[str, ...]:
+    from .ablate import SWITCHES
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in SWITCHES]
+    if not names or unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(
+            f"expected distinct switches from {', '.join(SWITCHES)}, got {text!r}"
+        )
+    return names
 
 
 def _eval_trust_flags(ev: argparse.ArgumentParser) -> None:
@@ -238,13 +265,23 @@ def _eval_estimate(args: argparse.Namespace) -> int:
         count = args.episodes or len(episodes)
         scale = length_scale(episodes[:count])
     tagger = args.tagger == "mllm" or (args.tagger == "auto" and args.dataset == "r2r-ce")
-    try:
-        estimates = estimate_run(price, episodes=count, runs=args.runs, order=args.order,
-                                 mllm_tagger=tagger, length_scale=scale, config=config)  # fmt: skip
-    except ImportError as err:
-        raise CommandError(f"--estimate counts tokens offline: pip install "
-                           f"'fastsmartway[tokens]' ({err})") from err  # fmt: skip
-    print(table(estimates, model))
+    from .ablate import ablation_arms
+
+    arms = ablation_arms(args.ablate) if args.ablate else [("", {})]
+    totals: dict[str, float] = {}
+    for name, off in arms:  # an ablation costs every arm: each is estimated with its switches
+        try:
+            estimates = estimate_run(price, episodes=count, runs=args.runs, order=args.order,
+                                     mllm_tagger=tagger, length_scale=scale,
+                                     config=dataclasses.replace(config, **off))  # fmt: skip
+        except ImportError as err:
+            raise CommandError(f"--estimate counts tokens offline: pip install "
+                               f"'fastsmartway[tokens]' ({err})") from err  # fmt: skip
+        print(f"Arm {name}:" if name else "", table(estimates, model), sep="\n" if name else "")
+        for e in estimates:
+            totals[e.profile] = totals.get(e.profile, 0.0) + e.usd_per_run[1]
+    if len(arms) > 1:
+        print("All arms, with caching: " + ", ".join(f"{p} ${v:.2f}" for p, v in totals.items()))
     if scale != 1.0:
         print(f"(decisions per episode scaled by {scale:.2f}: the planned episodes' mean "
               "start-goal geodesic against the procedural ones'.)")  # fmt: skip
@@ -253,9 +290,6 @@ def _eval_estimate(args: argparse.Namespace) -> int:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    from ..eval.runner import evaluate
-    from ..sim import ProceduralEnvironment, procedural_episodes
-
     if args.dtw is None:  # a reproduction measures nDTW as VLN-CE's measures.py does
         args.dtw = "fastdtw" if args.dataset == "r2r-ce" else "exact"
     if args.rescore or args.replay:
@@ -266,15 +300,40 @@ def run_eval(args: argparse.Namespace) -> int:
         raise CommandError("--episodes, --runs and --workers must be positive")
     config = agent_config(args)  # a bad setting fails before anything is written
     out = out_folder(args.out)
+    if args.ablate:
+        from .ablate import run_ablation
+
+        return run_ablation(args, config, out, run_arm)
+    report = run_arm(args, config, out, args.max_cost_usd)
+    print(report.markdown())
+    print(f"Wrote {out / 'report.json'}, {out / 'report.md'}, {out / 'report.html'} and "
+          f"{out / 'results.jsonl'}")  # fmt: skip
+    return status_of(report)
+
+
+def _wiring(args: argparse.Namespace, config: Any) -> tuple[Any, Any, Any, str, dict[str, Any]]:
+    """The episodes, environment and navigator factories, and the model choice of the run; an
+    explicit ``--seed`` is also the model's sampling seed (servers that take one)."""
+    from ..sim import ProceduralEnvironment, procedural_episodes
+
     if args.dataset == "r2r-ce":
-        episodes, make_environment, make_navigator, choice, openai = _habitat_run(args, config)
-    else:
-        choice, openai = choose_mllm(args)
-        episodes = procedural_episodes(args.episodes or 20, args.seed)
-        make_environment, make_navigator = (
-            ProceduralEnvironment, NavigatorFactory(choice, config, openai, *tagging_choice(args), order=args.order,
-                             keep_images=args.images and not args.no_traces),
-        )  # fmt: skip
+        wired: tuple[Any, Any, Any, str, dict[str, Any]] = _habitat_run(args, config)
+        return wired
+    choice, openai = choose_mllm(args)
+    if args.seed is not None and choice == "openai":
+        openai["seed"] = args.seed
+    episodes = procedural_episodes(args.episodes or 20, args.seed or 0)
+    navigators = NavigatorFactory(choice, config, openai, *tagging_choice(args), order=args.order,
+                                  keep_images=args.images and not args.no_traces)  # fmt: skip
+    return episodes, ProceduralEnvironment, navigators, choice, openai
+
+
+def run_arm(args: argparse.Namespace, config: Any, out: Path, max_cost_usd: float | None) -> Any:
+    """One evaluation into ``out`` under ``config`` (an ablation runs one per arm): its report,
+    written as report.json, report.md and report.html beside results.jsonl."""
+    from ..eval.runner import evaluate
+
+    episodes, make_environment, make_navigator, choice, openai = _wiring(args, config)
     model = (
         openai.get("model") or os.environ.get("FASTSMARTWAY_MODEL")
         if choice == "openai"
@@ -282,28 +341,27 @@ def run_eval(args: argparse.Namespace) -> int:
     )
     prices = _prices(args, model if choice == "openai" else None)
     _eval_checks(args, choice, model, prices)
-    settings = {"mllm": choice, "model": model, "config": config.to_dict(), "seed": args.seed,
-                "dataset": args.dataset, "tagger": tagger_name(args), "order": args.order,
-                "stream": streams(choice, openai)}  # fmt: skip
+    settings = {"mllm": choice, "model": model, "config": config.to_dict(),
+                "seed": args.seed or 0, "dataset": args.dataset, "tagger": tagger_name(args),
+                "order": args.order, "stream": streams(choice, openai),
+                "sampling": sampling(choice, openai)}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
         episodes, make_environment, make_navigator, runs=args.runs, workers=args.workers,
         results_path=out / "results.jsonl", progress=not args.no_progress, settings=settings,
-        fresh=args.fresh, protocol=args.protocol, dtw=args.dtw, max_cost_usd=args.max_cost_usd,
+        fresh=args.fresh, protocol=args.protocol, dtw=args.dtw, max_cost_usd=max_cost_usd,
         prices=prices, trace_dir=None if args.no_traces else out / "traces",
         errors_as_failures=args.count_errors_as_failures,
     )  # fmt: skip
     if hasattr(make_environment, "close"):
         make_environment.close()  # a habitat bridge's process ends here
-    json_path, md_path = report.write(out)
+    report.write(out)
     if args.dataset != "r2r-ce":
         _write_scenes(report, episodes, out)
     from ..view import write_report_pages
 
-    html_path = write_report_pages(report, out)
-    print(report.markdown())
-    print(f"Wrote {json_path}, {md_path}, {html_path} and {out / 'results.jsonl'}")
-    return _eval_status(report)
+    write_report_pages(report, out)
+    return report
 
 
 def _write_scenes(report: Any, episodes: Sequence[Any], out: Path) -> None:
@@ -321,7 +379,7 @@ def _write_scenes(report: Any, episodes: Sequence[Any], out: Path) -> None:
                 target.write_text(generate_scene(seed).to_json(), encoding="utf-8")
 
 
-def _eval_status(report: Any) -> int:
+def status_of(report: Any) -> int:
     """0, or (with one line on stderr naming the most common error) 1 when some runs errored
     and 3 when all did."""
     if report.resumed:
@@ -364,6 +422,8 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
     if args.mllm == "oracle":
         raise CommandError("--mllm oracle reads the built-in simulator's map: use random or openai")
     choice, openai = ("random", {}) if args.mllm == "random" else choose_mllm(args)
+    if args.seed is not None and choice == "openai":
+        openai["seed"] = args.seed
     if choice == "oracle":
         raise CommandError(
             "no MLLM configured for habitat: set FASTSMARTWAY_MODEL (and OPENAI_API_KEY) or "

@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from .intervals import bootstrap_ci, per_episode, resolvable_sr_difference, wilson_ci
 from .results import EpisodeRow
 from .scoring import DistanceKind, Scoring
 
@@ -37,9 +38,25 @@ def _value(row: EpisodeRow, name: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _aggregate(rows: Sequence[EpisodeRow], runs: list[int]) -> dict[str, dict[str, float]]:
-    """Per metric: the mean over runs of each run's mean, and the sample std across runs."""
-    aggregate: dict[str, dict[str, float]] = {}
+RATES = ("success", "oracle_success")
+"""The metrics whose single-run interval is Wilson's (a rate of 0/1 outcomes)."""
+
+
+def _ci95(rows: Sequence[EpisodeRow], name: str, runs: list[int]) -> list[float]:
+    """The 95% interval of ``name`` (``eval.intervals``): Wilson for a rate of one run, else
+    the bootstrap over episodes with each episode's runs kept together."""
+    values = {(str(r.episode_id), r.run): v for r in rows if (v := _value(r, name)) is not None}
+    if name in RATES and len(runs) == 1:
+        low, high = wilson_ci(round(sum(values.values())), len(values))
+    else:
+        low, high = bootstrap_ci(per_episode(values))
+    return [low, high]
+
+
+def _aggregate(rows: Sequence[EpisodeRow], runs: list[int]) -> dict[str, dict[str, Any]]:
+    """Per metric: the mean over runs of each run's mean, the sample std across runs, and the
+    95% interval (``ci95``, in the mean's units)."""
+    aggregate: dict[str, dict[str, Any]] = {}
     for name in PERCENT + METRES:
         per_run = []
         for run in runs:
@@ -48,7 +65,8 @@ def _aggregate(rows: Sequence[EpisodeRow], runs: list[int]) -> dict[str, dict[st
                 per_run.append(statistics.fmean(values))
         if per_run:
             std = statistics.stdev(per_run) if len(per_run) > 1 else 0.0
-            aggregate[name] = {"mean": statistics.fmean(per_run), "std": std}
+            aggregate[name] = {"mean": statistics.fmean(per_run), "std": std,
+                               "ci95": _ci95(rows, name, runs)}  # fmt: skip
     return aggregate
 
 
@@ -144,13 +162,13 @@ class Report(BaseModel):
     comparison: Literal["<", "<="] = "<"
     protocol: str | None = None
     dtw: str = "exact"
-    aggregate: dict[str, dict[str, float]]
+    aggregate: dict[str, dict[str, Any]]
     latency_s: dict[str, float]
     tokens: dict[str, float]
     cost_usd: dict[str, float | None] = Field(default_factory=dict)
     settings: dict[str, Any] = Field(default_factory=dict)
     stopped: str | None = None
-    aggregate_errors_as_failures: dict[str, dict[str, float]] = Field(default_factory=dict)
+    aggregate_errors_as_failures: dict[str, dict[str, Any]] = Field(default_factory=dict)
     errors_as_failures: bool = False
     unreachable: int = 0
     resumed: int = 0
@@ -159,7 +177,7 @@ class Report(BaseModel):
     other_rules: dict[str, dict[str, float]] = Field(default_factory=dict)
 
     @property
-    def headline(self) -> dict[str, dict[str, float]]:
+    def headline(self) -> dict[str, dict[str, Any]]:
         """The aggregate the report leads with: error rows left out (the default), or counted
         as failures (``errors_as_failures``)."""
         return self.aggregate_errors_as_failures if self.errors_as_failures else self.aggregate
@@ -259,7 +277,7 @@ class Report(BaseModel):
 
     def _metrics_table(self) -> list[str]:
         both = self.errors > 0
-        head = "mean ± std" if self.runs > 1 else "value"
+        head = "mean ± std [95% interval]" if self.runs > 1 else "value [95% interval]"
         lines = [
             "| metric | "
             + (
@@ -274,6 +292,10 @@ class Report(BaseModel):
             if both:
                 cells.append(self._cell(self.aggregate_errors_as_failures, name))
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("\nIntervals in brackets: 95% (Wilson for SR and OSR of one run, else a "
+                     "bootstrap over episodes).")  # fmt: skip
+        if self.resolvable():
+            lines.append(str(self.resolvable()))
         if self.unreachable:
             lines.append(
                 f"\nNE is the mean over episodes with a finite NE: {self.unreachable} ended where "
@@ -281,12 +303,26 @@ class Report(BaseModel):
             )
         return lines
 
-    def _cell(self, table: dict[str, dict[str, float]], name: str) -> str:
+    def _cell(self, table: dict[str, dict[str, Any]], name: str) -> str:
         if name not in table:
             return "-"
         scale = 100.0 if name in PERCENT else 1.0
         mean, std = table[name]["mean"] * scale, table[name]["std"] * scale
-        return f"{mean:.2f} ± {std:.2f}" if self.runs > 1 else f"{mean:.2f}"
+        text = f"{mean:.2f} ± {std:.2f}" if self.runs > 1 else f"{mean:.2f}"
+        ci = table[name].get("ci95")
+        if ci and all(math.isfinite(c) for c in ci):
+            text += f" [{ci[0] * scale:.2f}, {ci[1] * scale:.2f}]"
+        return text
+
+    def resolvable(self) -> str | None:
+        """The smallest SR difference this many episodes can resolve, as a sentence."""
+        sr = self.aggregate.get("success", {}).get("mean")
+        if sr is None or not self.finished:
+            return None
+        n = max(1, self.finished // max(1, self.runs))
+        gap = resolvable_sr_difference(n, sr) * 100
+        return (f"With {n} episodes, two runs' SR must differ by about {gap:.1f} points to be "
+                "told apart at 95% (near this SR; docs/evaluation.md, \"Intervals\").")  # fmt: skip
 
     def _episodes_table(self) -> list[str]:
         lines = [
