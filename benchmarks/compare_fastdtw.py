@@ -45,7 +45,7 @@ print(
 # the real ground truth: the 100 val-unseen episodes shipped in tests/data
 from pathlib import Path  # noqa: E402
 
-from fastsmartway.eval import load_r2r_ce
+from fastsmartway.eval import load_r2r_ce  # noqa: E402
 from fastsmartway.eval.metrics import ndtw  # noqa: E402
 
 data = Path(__file__).resolve().parent.parent / "tests" / "data"
