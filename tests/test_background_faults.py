@@ -265,3 +265,59 @@ def test_free_text_mode_never_acts_on_a_draft_object():
     assert record.decision.action_option == "E"
     assert record.stream is not None
     assert record.stream.action_s is None
+
+
+def test_an_early_motion_that_hangs_past_its_deadline_is_halted_and_recorded():
+    """A robot whose Move blocks until asked to stop, motion_timeout_s 0.3: the step ends the
+    episode as a robot error, the halt's stop request frees the call, Stop is last, no thread
+    is left."""
+
+    class Stuck(RecordingRobot):
+        def __init__(self):
+            super().__init__()
+            self.stop = threading.Event()
+
+        def request_stop(self):
+            self.stop.set()
+
+        def execute(self, command):
+            if isinstance(command, Move):
+                self.stop.wait(30.0)
+            elif isinstance(command, Stop):
+                self.stop.clear()
+            return super().execute(command)
+
+    robot = Stuck()
+    script = [replies.initial(1, 1.0), replies.step("E")]
+    nav = Navigator(StreamingFake(script, delay_s=0.001), FixedSensor(FRONTAL), robot,
+                    config=AgentConfig(obstacle_memory_steps=0), motion_timeout_s=0.3)  # fmt: skip
+    start = time.perf_counter()
+    result = nav.run("Go.")
+    assert time.perf_counter() - start < 3.0
+    assert "the motion did not return within 0.3 s" in result.done_reason
+    assert result.records[-1].ended_by == "infrastructure"
+    assert isinstance(robot.commands[-1], Stop)
+    assert any("returned" in n and "after the halt" in n for n in result.records[-1].notes)
+    assert not _threads()
+
+
+def test_a_look_ahead_that_hangs_past_its_deadline_ends_the_episode_recorded():
+    """The look-ahead's capture blocks 1.5 s, perception_timeout_s 0.2: the next step ends the
+    episode as a sensor error (TimeoutError), Stop last, and the capture is joined at the end."""
+
+    class Slow(Views):
+        def observe(self, yaws):
+            if self.calls == 1:
+                time.sleep(1.5)
+            return super().observe(yaws)
+
+    robot = RecordingRobot()
+    script = [replies.initial(1, 1.0), replies.step("A", 2, 0.5), replies.step("E")]
+    nav = Navigator(StreamingFake(script, delay_s=0.002), Slow(), robot,
+                    config=AgentConfig(obstacle_memory_steps=0), perception_timeout_s=0.2,
+                    join_timeout_s=2.0)  # fmt: skip
+    result = nav.run("Go.")
+    assert "the look-ahead gave no views within 0.2 s" in result.done_reason
+    assert result.records[-1].error_type == "TimeoutError"
+    assert isinstance(robot.commands[-1], Stop)
+    assert not _threads()

@@ -24,7 +24,7 @@ from .clearance import ObstacleScan
 from .decisions import UpdatedHistory
 from .errors import DecisionParseError, ending_of
 from .hardware import Hardware
-from .perception import Seen, perceive
+from .perception import PerceptionError, Seen, perceive
 from .phases import Decision, PhaseSpec, ReplyRules, spec_of
 from .protocols import MLLM
 from .reader import ReplyReader
@@ -66,6 +66,7 @@ class LookAhead:
     config: AgentConfig
     clock: Clock
     enabled: bool = True
+    timeout_s: float | None = None
     pending: tuple[tuple[float, ...], Task[Seen]] | None = None
 
     def start(self, scope: TaskScope, step: Transition) -> None:
@@ -91,6 +92,19 @@ class LookAhead:
 
     def drop(self) -> None:
         self.pending = None
+
+    def views(self, task: Task[Seen]) -> Seen:
+        """The look-ahead's views, waited for at most ``timeout_s`` (``perception_timeout_s``).
+
+        Raises:
+            PerceptionError: the sensor failed, or gave no views within the limit.
+        """
+        if not task.wait(self.timeout_s):
+            raise PerceptionError(
+                f"sensor error: the look-ahead gave no views within {self.timeout_s:g} s "
+                "(perception_timeout_s)", "TimeoutError",
+            )  # fmt: skip
+        return task.result()
 
 
 @dataclass
@@ -185,7 +199,18 @@ class Decider:
         if not early:
             return None, streamed
         decision, step = early[0]
-        return self._settle(decision, step, motion[0].result(), streamed, reader, state), streamed
+        return self._settle(
+            decision, step, self._waited(motion[0]), streamed, reader, state
+        ), streamed
+
+    def _waited(self, motion: Task[Acted]) -> Acted:
+        """The early motion's result, waited for at most ``motion_timeout_s``; past it, a robot
+        error (the episode ends and its halt asks the motion to stop)."""
+        limit = self.scheduling.motion_timeout_s
+        if motion.wait(limit):
+            return motion.result()
+        return Acted(error=f"robot error: the motion did not return within {limit:g} s "
+                           "(motion_timeout_s); the robot is halted", error_type="TimeoutError")  # fmt: skip
 
     def _move(self, scope: TaskScope, step: Transition, failed: threading.Event) -> Acted:
         try:

@@ -152,7 +152,8 @@ class Navigator:
         self._hardware = Hardware(robot, sensor, halt_join_s=sched.halt_timeout_s)
         self._tagging = Tagging(self.tagger, clock, sched.tags_within_s,
                                 beside=sched.tagging == "beside")  # fmt: skip
-        self._look_ahead = LookAhead(self._hardware, self.config, clock, sched.look_ahead)
+        self._look_ahead = LookAhead(self._hardware, self.config, clock, sched.look_ahead,
+                                     sched.perception_timeout_s)  # fmt: skip
         self._decider = Decider(mllm=mllm, hardware=self._hardware, config=self.config,
                                 scheduling=sched, library=self.library, clock=clock,
                                 look_ahead=self._look_ahead, streams=self._streams)  # fmt: skip
@@ -432,7 +433,7 @@ class Navigator:
         ahead = self._look_ahead.take(wanted, panorama)
         if ahead is not None:  # started while the previous reply was streaming
             try:
-                seen = ahead.result()
+                seen = self._look_ahead.views(ahead)
             except PerceptionError:
                 notes.append("the perception started ahead failed (during the previous stream)")
                 raise

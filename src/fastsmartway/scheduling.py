@@ -43,6 +43,11 @@ class Scheduling:
         tagging_timeout_s: the longest wait for a step's tags (None: ``decision_timeout_s``).
         halt_timeout_s: how long a halt waits for the robot's call in progress to return.
         join_timeout_s: how long the end of an episode waits for its background tasks.
+        motion_timeout_s: the longest the step waits for an early motion (a background task)
+            to return once its reply has ended (None: the robot adapter's own timeout bounds
+            it); past it the episode ends as a robot error and the robot is halted.
+        perception_timeout_s: the longest the next step waits for the look-ahead's views
+            (None: no limit); past it the episode ends as a sensor error.
     """
 
     structured_output: bool = True
@@ -53,6 +58,8 @@ class Scheduling:
     tagging_timeout_s: float | None = None
     halt_timeout_s: float = 2.0
     join_timeout_s: float = 1.0
+    motion_timeout_s: float | None = None
+    perception_timeout_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("structured_output", "look_ahead", "early_action"):
@@ -61,7 +68,8 @@ class Scheduling:
             raise InvalidInputError(
                 f"Scheduling.tagging: expected 'inline' or 'beside', got {self.tagging!r}"
             )
-        for name in ("decision_timeout_s", "tagging_timeout_s"):
+        for name in ("decision_timeout_s", "tagging_timeout_s", "motion_timeout_s",
+                     "perception_timeout_s"):  # fmt: skip
             object.__setattr__(self, name, _seconds(name, getattr(self, name)))
         for name in ("halt_timeout_s", "join_timeout_s"):
             value = _checks.non_negative(f"Scheduling.{name}", getattr(self, name), "seconds")
