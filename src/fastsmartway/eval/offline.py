@@ -15,6 +15,7 @@ from ..errors import DatasetError
 from ..navigator import Navigator
 from ..records import read_trace
 from ..replay import TraceMLLM, TraceTagger
+from ..scheduling import Scheduling
 from .report import Report
 from .results import EpisodeRow, ResultsFile
 from .runner import Environment, run_episode, score_episode
@@ -86,9 +87,15 @@ class _FromTrace:
     def __call__(self, env: Any) -> Navigator:
         world = getattr(env, "simulator", None)
         body = env if world is None else world
-        config = AgentConfig.from_dict(self.trace.header.get("config") or {})
+        header = self.trace.header
+        config = AgentConfig.from_dict(header.get("config") or {})
+        # the run's scheduling: the header's (format 4), else what an older config carried
+        recorded = header.get("scheduling")
+        legacy = Scheduling.split_legacy(header.get("config") or {})[1]
+        scheduling = Scheduling.from_dict(recorded if isinstance(recorded, dict) else legacy)
         return Navigator(TraceMLLM(self.trace.records), body, body,
-                         tagger=TraceTagger(self.trace.records), config=config)  # fmt: skip
+                         tagger=TraceTagger(self.trace.records), config=config,
+                         scheduling=scheduling)  # fmt: skip
 
 
 def replay_rows(
