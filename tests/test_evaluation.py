@@ -128,10 +128,12 @@ def test_repeated_runs_report_mean_and_std(tmp_path):
     )
     assert report.runs == 4
     assert len(report.rows) == 12
-    assert report.aggregate["success"] == {"mean": pytest.approx(2 / 3), "std": 0.0}
+    # three episodes: the bootstrap over episodes (their four runs together) spans all of [0, 1]
+    assert report.aggregate["success"] == {"mean": pytest.approx(2 / 3), "std": 0.0,
+                                           "ci95": [0.0, 1.0]}  # fmt: skip
     text = report.markdown()
-    assert "| SR | 66.67 ± 0.00 |" in text
-    assert "| NE (m) | 2.33 ± 0.00 |" in text
+    assert "| SR | 66.67 ± 0.00 [0.00, 100.00] |" in text
+    assert "| NE (m) | 2.33 ± 0.00 [" in text
     assert "| perception |" in text
     json_path, md_path = report.write(tmp_path)
     assert Report.model_validate_json(json_path.read_text()) == report
