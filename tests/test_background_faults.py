@@ -71,6 +71,15 @@ SCRIPT = [replies.initial(1, 1.0), replies.step("A", 2, 0.5), replies.step("A", 
 _BEFORE: set[threading.Thread] = set()
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _compiled():
+    """The kernels compiled first: the timed steps below must not include numba's compile
+    (seconds on a fresh machine, whose disk cache is empty)."""
+    from fastsmartway import warmup
+
+    warmup()
+
+
 @pytest.fixture(autouse=True)
 def _threads_before():
     _BEFORE.clear()
