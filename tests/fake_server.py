@@ -31,6 +31,15 @@ def completion(
     return body
 
 
+def navigation_reply(body):
+    """A responder for a whole episode: the initial panorama's reply (forward 1 m) to a long
+    prompt, a stop to a step's (its last message is the short step text)."""
+    import replies
+
+    short = len(body["messages"][-1]["content"]) < 20
+    return "json", 200, completion(replies.step("E") if short else replies.initial(1, 1.0)), {}
+
+
 class FakeServer:
     """Answers POSTs from a script of actions; records every request.
 

@@ -174,14 +174,10 @@ def test_the_ablation_runs_four_arms_on_the_same_episodes_and_resumes(tmp_path):
 def test_eval_seed_reaches_the_server_and_the_settings(tmp_path, monkeypatch):
     """--seed given: the model's requests carry it and the results' settings record the
     sampling (temperature, top_p, seed)."""
-    import replies
-    from fake_server import FakeServer, completion
+    from fake_server import FakeServer, navigation_reply
 
     with FakeServer() as server:
-        server.responder = lambda body: (
-            "json", 200, completion(replies.step("E") if len(body["messages"][-1]["content"]) < 20
-                                    else replies.initial(1, 1.0)), {},
-        )  # fmt: skip
+        server.responder = navigation_reply
         monkeypatch.setenv("OPENAI_BASE_URL", server.url)
         monkeypatch.setenv("OPENAI_API_KEY", "k")
         status = cli.main(["eval", "--episodes", "1", "--mllm", "openai", "--model", "m",
@@ -222,3 +218,25 @@ def test_the_command_line_lists_compare():
                           capture_output=True, text=True, check=False)  # fmt: skip
     assert done.returncode == 0
     assert "--common" in done.stdout
+
+
+def test_a_hostile_report_is_one_line_and_no_output(tmp_path, capsys):
+    """A folder without report.json, one whose report.json is not a report (garbage, a list),
+    or whose report.json is a FIFO: exit 2 with one line naming the file, nothing written."""
+    import os
+
+    good = _folder(tmp_path, "good", [_row(i, 1) for i in range(4)])
+    cases = {"missing": None, "garbage": b"\x00\xff not json", "list": b"[1, 2, 3]", "fifo": "fifo"}
+    for name, content in cases.items():
+        folder = tmp_path / name
+        folder.mkdir()
+        if content == "fifo":
+            os.mkfifo(folder / "report.json")
+        elif content is not None:
+            (folder / "report.json").write_bytes(content)
+        out = tmp_path / f"out-{name}"
+        assert cli.main(["compare", str(good), str(folder), "-o", str(out)]) == 2, name
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1, err
+        assert str(folder) in err
+        assert not out.exists()

@@ -33,15 +33,11 @@ def test_streaming_is_chosen_by_flag_or_environment_and_robots_stream_by_default
 def test_a_streamed_eval_records_it_in_its_settings(tmp_path, monkeypatch):
     import json
 
-    import replies
-    from fake_server import FakeServer, completion
+    from fake_server import FakeServer, navigation_reply
     from fastsmartway import cli
 
     with FakeServer() as server:
-        server.responder = lambda body: (
-            "json", 200, completion(replies.step("E") if len(body["messages"][-1]["content"]) < 20
-                                    else replies.initial(1, 1.0)), {},
-        )  # fmt: skip
+        server.responder = navigation_reply
         monkeypatch.setenv("OPENAI_BASE_URL", server.url)
         monkeypatch.setenv("OPENAI_API_KEY", "k")
         status = cli.main(["eval", "--episodes", "1", "--mllm", "openai", "--model", "m",

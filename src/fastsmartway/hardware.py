@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from .asking import error_text
 from .camera import View
 from .errors import NavigationError
 from .protocols import Command, Interruptible, MotionResult, Robot, Sensor, Stop
@@ -25,10 +26,6 @@ __all__ = ["Hardware", "HardwareClosedError"]
 
 class HardwareClosedError(NavigationError):
     """A robot or sensor call was offered after the episode halted the robot; it was not made."""
-
-
-def _text(err: BaseException) -> str:
-    return f"{type(err).__name__}: {err}"
 
 
 class Hardware:
@@ -53,10 +50,6 @@ class Hardware:
         """A new episode: calls are accepted again."""
         with self._state:
             self._halted = False
-
-    @property
-    def halted(self) -> bool:
-        return self._halted
 
     def observe(self, yaws_deg: Sequence[float]) -> list[View]:
         """``sensor.observe(yaws_deg)``, alone.
@@ -116,7 +109,7 @@ class Hardware:
             try:
                 self.robot.request_stop()
             except Exception as err:  # the wait below still bounds the halt
-                notes.append(f"the robot's request_stop() failed: {_text(err)}")
+                notes.append(f"the robot's request_stop() failed: {error_text(err)}")
         got = False
         start = time.monotonic()
         try:
@@ -135,7 +128,7 @@ class Hardware:
                     self.robot.execute(Stop())
                     self._stopped_last = True
             except Exception as err:  # noted: the episode is over already
-                notes.append(f"sending Stop also failed: {_text(err)}")
+                notes.append(f"sending Stop also failed: {error_text(err)}")
             finally:
                 if got:
                     self._call.release()

@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from .asking import error_text
 from .camera import View, wrap_deg
 from .clearance import ObstacleScan, scan_obstacles
 from .describe import (
@@ -138,7 +139,7 @@ def perceive(
         raise
     except Exception as err:
         raise PerceptionError(
-            f"sensor error: {type(err).__name__}: {err}", type(err).__name__, ending_of(err),
+            f"sensor error: {error_text(err)}", type(err).__name__, ending_of(err),
             perception=clock() - t,
         ) from err  # fmt: skip
     perception = clock() - t
@@ -241,7 +242,7 @@ class Tagging:
                           seconds=self.clock() - t)  # fmt: skip
         except Exception as err:  # recorded fallback: the step goes on without tags
             usage = usage or self._usage()  # a reply that did not parse was billed all the same
-            note = f"tagging failed, continuing without object tags: {type(err).__name__}: {err}"
+            note = f"tagging failed, continuing without object tags: {error_text(err)}"
             return Tagged(tags=[[] for _ in images], notes=(note[:500],), calls=1, usage=usage,
                           seconds=self.clock() - t)  # fmt: skip
 

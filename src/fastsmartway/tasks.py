@@ -72,8 +72,8 @@ class TaskScope:
 
     ``start()`` runs a function in a new daemon thread named ``name`` and returns its
     :class:`Task`; ``cancel()`` sets :attr:`cancelled`, which tasks poll; ``close()`` cancels,
-    refuses new work from then on and joins every task within a bound. Use it as a context
-    manager, or call ``close()`` in a ``finally``.
+    refuses new work from then on and joins every task within a bound; call ``close()`` in a
+    ``finally``.
     """
 
     def __init__(self, name: str = "scope") -> None:
@@ -82,10 +82,6 @@ class TaskScope:
         self._lock = threading.Lock()
         self._tasks: list[Task[Any]] = []
         self._closing = False
-
-    @property
-    def closing(self) -> bool:
-        return self._closing
 
     def start(self, name: str, fn: Callable[..., T], *args: Any) -> Task[T]:
         """Run ``fn(*args)`` in a thread of this scope.
@@ -106,11 +102,6 @@ class TaskScope:
         """Ask every task to end (they poll :attr:`cancelled`) and refuse new ones."""
         self.cancelled.set()
 
-    def running(self) -> list[str]:
-        """The names of the tasks that have not ended."""
-        with self._lock:
-            return [t.name for t in self._tasks if t.thread.is_alive()]
-
     def close(self, join_s: float) -> list[str]:
         """Cancel, refuse new work, and join every task within ``join_s`` seconds in all.
         Returns the names of the tasks still running after that (their threads are daemons:
@@ -126,9 +117,3 @@ class TaskScope:
                 left = None if math.isinf(join_s) else max(0.0, deadline - time.monotonic())
                 task.thread.join(left)
         return [t.name for t in tasks if t.thread.is_alive() and t.thread is not me]
-
-    def __enter__(self) -> TaskScope:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close(float("inf"))

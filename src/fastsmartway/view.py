@@ -336,18 +336,40 @@ _SORT_SCRIPT = """
 """
 
 
-def _figures(rows: list[Any]) -> str:
-    """The report's figures as inline SVG, drawn with matplotlib (the ``plots`` extra), or a
-    line saying how to get them."""
+_NO_PLOTS = "<p class=\"note\">Figures need matplotlib: pip install 'fastsmartway[plots]'.</p>"
+"""What a page says in place of its figures without the ``plots`` extra."""
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend (the ``plots`` extra), or None without it."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        return ('<p class="note">Figures need matplotlib: pip install '
-                "'fastsmartway[plots]'.</p>")  # fmt: skip
+        return None
+    return plt
+
+
+def _svg(plt: Any, fig: Any) -> str:
+    """``fig`` laid out and drawn as inline SVG (closed afterwards)."""
     import io
+
+    fig.tight_layout()
+    buffer = io.StringIO()
+    fig.savefig(buffer, format="svg")
+    plt.close(fig)
+    svg = buffer.getvalue()
+    return svg[svg.index("<svg") :]
+
+
+def _figures(rows: list[Any]) -> str:
+    """The report's figures as inline SVG, drawn with matplotlib (the ``plots`` extra), or a
+    line saying how to get them."""
+    plt = _pyplot()
+    if plt is None:
+        return _NO_PLOTS
 
     ok = [r for r in rows if r.error is None]
     figures = []
@@ -371,12 +393,7 @@ def _figures(rows: list[Any]) -> str:
         else:
             ax.text(0.5, 0.5, "nothing to show", ha="center", va="center", transform=ax.transAxes)
         ax.set_title(title)
-        fig.tight_layout()
-        buffer = io.StringIO()
-        fig.savefig(buffer, format="svg")
-        plt.close(fig)
-        svg = buffer.getvalue()
-        figures.append(f'<div class="figure">{svg[svg.index("<svg") :]}</div>')
+        figures.append(f'<div class="figure">{_svg(plt, fig)}</div>')
     return f'<div class="views">{"".join(figures)}</div>'
 
 
@@ -461,15 +478,9 @@ def write_report_pages(report: Any, folder: str | Path) -> Path:
 def _compare_figures(comparisons: list[dict[str, Any]], labels: dict[str, str]) -> str:
     """The per-metric differences with their intervals, and the per-episode outcome changes,
     as inline SVG (the ``plots`` extra), or a line saying how to get them."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return ('<p class="note">Figures need matplotlib: pip install '
-                "'fastsmartway[plots]'.</p>")  # fmt: skip
-    import io
+    plt = _pyplot()
+    if plt is None:
+        return _NO_PLOTS
 
     figures = []
     for c in comparisons:
@@ -488,12 +499,7 @@ def _compare_figures(comparisons: list[dict[str, Any]], labels: dict[str, str]) 
                   color=["#c0392b", "#27ae60"])  # fmt: skip
         right.set_title(f"per-episode outcome changes ({c['pairs']} pairs)")
         right.set_ylabel("episodes")
-        fig.tight_layout()
-        buffer = io.StringIO()
-        fig.savefig(buffer, format="svg")
-        plt.close(fig)
-        svg = buffer.getvalue()
-        figures.append(f'<div class="figure wide">{svg[svg.index("<svg") :]}</div>')
+        figures.append(f'<div class="figure wide">{_svg(plt, fig)}</div>')
     return "".join(figures)
 
 

@@ -37,7 +37,7 @@ __all__ = [
 
 METRICS = ("success", "spl", "ndtw", "sdtw", "oracle_success", "navigation_error", "path_length")
 """The metrics compared, in the report's units (fractions; NE and TL in metres)."""
-_LABELS = {"success": "SR", "spl": "SPL", "ndtw": "nDTW", "sdtw": "SDTW", "oracle_success": "OSR",
+LABELS = {"success": "SR", "spl": "SPL", "ndtw": "nDTW", "sdtw": "SDTW", "oracle_success": "OSR",
            "navigation_error": "NE (m)", "path_length": "TL (m)"}  # fmt: skip
 _RULE = ("protocol", "distance", "success_distance", "require_stop", "comparison", "dtw")
 """What makes two reports' success rules the same (their scores comparable)."""
@@ -183,7 +183,8 @@ def compare_folders(
     return {"folders": [r.folder for r in runs], "comparisons": [c.to_dict() for c in comparisons]}
 
 
-def _comparisons(result: dict[str, Any]) -> list[dict[str, Any]]:
+def comparisons_of(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """The comparison objects of ``compare.json``'s content (one, or its ``comparisons``)."""
     comparisons: list[dict[str, Any]] = result.get("comparisons", [result])
     return comparisons
 
@@ -192,14 +193,14 @@ def markdown(result: dict[str, Any]) -> str:
     """``compare.md``: per comparison, each metric's means (x100 for the fractions, as
     report.md prints them), the difference with its interval, McNemar's test, and the notes."""
     lines = ["# Comparison", ""]
-    for c in _comparisons(result):
+    for c in comparisons_of(result):
         a, b = c["folders"]
         lines += [f"## {b} against {a}", "", f"{c['pairs']} pairs.", "",
                   "| metric | A | B | B - A [95% interval] |", "|---|---|---|---|"]  # fmt: skip
         for name, m in c["metrics"].items():
             k = 1.0 if name in ("navigation_error", "path_length") else 100.0
             low, high = m["ci95"]
-            lines.append(f"| {_LABELS[name]} | {m['a'] * k:.2f} | {m['b'] * k:.2f} | "
+            lines.append(f"| {LABELS[name]} | {m['a'] * k:.2f} | {m['b'] * k:.2f} | "
                          f"{m['diff'] * k:+.2f} [{low * k:+.2f}, {high * k:+.2f}] |")  # fmt: skip
         mc = c["metrics"].get("success", {}).get("mcnemar")
         if mc:
@@ -219,11 +220,3 @@ def write_comparison(result: dict[str, Any], out: str | os.PathLike[str]) -> lis
     paths[0].write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     paths[1].write_text(markdown(result), encoding="utf-8")
     return paths
-
-
-def comparisons_of(result: dict[str, Any]) -> list[dict[str, Any]]:
-    """The comparison objects of ``compare.json``'s content (one, or its ``comparisons``)."""
-    return _comparisons(result)
-
-
-LABELS = _LABELS

@@ -143,10 +143,6 @@ class StretchRobot:
         returns at once; held until the next ``execute(Stop())`` (:class:`~fastsmartway.Interruptible`)."""
         self._stop_requested.set()
 
-    @property
-    def stop_requested(self) -> bool:
-        return self._stop_requested.is_set()
-
     def _wait_for(self, joint: Any, what: str) -> bool:
         """Wait until ``joint`` is at its setpoint, asking one frame period at a time (stretch_body
         polls status every 0.1 s and says False at its timeout) so that a stop request ends the
