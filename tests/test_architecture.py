@@ -49,6 +49,8 @@ RANKS: dict[str, int] = {
     "replay": 16,
     "testing": 16,
     "tokens": 16,
+    "coordination": 16,
+    "ratelimit": 16,
     "topdown": 16,
     "eval": 17,
     "factory": 17,

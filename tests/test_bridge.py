@@ -144,3 +144,73 @@ def test_the_stand_ins_try_step_slides_along_walls_as_habitat_does(scenes):  # n
         assert free <= along + 0.06  # stepwise never more than the straight part of a slide
         slid += across > 0.1  # the agent went sideways along a wall
     assert slid > 0
+
+
+# -- the second round of unkind children (issue: a paid run and a shared folder you can trust) --
+
+
+def test_a_child_that_floods_stderr_and_dies_gives_a_bounded_message(tmp_path):
+    """20 MB on stderr, then death: the SimulatorError quotes at most 2,000 characters of the
+    last 64 KB kept (it used to carry all 20 MB into every record and results row)."""
+    b = bridge("Noisy")
+    try:
+        with pytest.raises(SimulatorError) as caught:
+            b.render([0.0])
+        message = str(caught.value)
+        assert "died (exit status 7)" in message
+        assert message.endswith("the last words")
+        assert len(message) < 2300
+        assert len(b._stderr) <= 64 * 1024
+    finally:
+        b.close()
+
+
+def test_a_zero_and_huge_shape_is_refused_kills_the_child_and_close_does_not_raise():
+    """[0, 2**62, 2**62] holds no bytes but cannot be reshaped: refused by the header check
+    (every dimension bounded), the child killed, and close() quiet."""
+    assert "bad array shape" in _header(
+        b'{"ok": null, "arrays": [["float32", [0, 4611686018427387904, 4611686018427387904]]]}\n'
+    )
+    b = bridge("ZeroAndHuge")
+    with pytest.raises(SimulatorError, match="broke the protocol"):
+        b.render([0.0])
+    assert not b.alive
+    assert b._process.poll() is not None  # killed, not left running
+    b.close()  # never raises
+    b.close()
+
+
+def test_a_trickling_child_times_out_as_no_answer():
+    """A byte every 0.1 s, never a newline: killed at timeout_s, and the message says there
+    was no answer within it (not "a line over 65536 bytes")."""
+    b = bridge("Trickling", timeout_s=1.0)
+    try:
+        with pytest.raises(SimulatorError, match="gave no answer within 1 s"):
+            b.get_agent_state()
+    finally:
+        b.close()
+
+
+def test_output_printed_while_numpy_is_imported_does_not_break_the_protocol(tmp_path):
+    """A module that prints to fd 1 while numpy is being imported (a sitecustomize hook here,
+    a noisy plugin in the field): the descriptors are private before numpy is imported, so the
+    print goes to stderr and every reply is intact."""
+    hook = tmp_path / "sitecustomize.py"
+    hook.write_text(
+        "import os, sys\n"
+        "class Loud:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'numpy':\n"
+        "            os.write(1, b'numpy is being imported\\n')\n"
+        "        return None\n"
+        "sys.meta_path.insert(0, Loud())\n",
+        encoding="utf-8",
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), TESTS])}
+    b = BridgeBackend(sys.executable, backend="bridge_standins:EnvironmentReporting", env=env)
+    try:
+        assert b.geodesic_distance([0, 0, 0], [1, 0, 0]) == 0.0
+        assert b.geodesic_distance([0, 0, 0], [2, 0, 0]) == 0.0
+    finally:
+        b.close()
+    assert "numpy is being imported" in bytes(b._stderr).decode()

@@ -215,31 +215,110 @@ def write_episode_map(target: str | os.PathLike[str] | IO[bytes], episode_map: E
     Path(os.fspath(target)).write_bytes(buffer.getvalue())
 
 
+MAX_MAP_BYTES = 64 * 1024 * 1024
+"""The largest map file read, and the most its members may hold once decompressed."""
+MAX_VIEW_CELLS = 4096 * 4096
+"""The most samples a map's top-down view may have (habitat's at 0.05 m covers 200 m)."""
+MAX_POINTS = 200_000
+"""The most points a map's path or reference path may have."""
+MAX_COORDINATE_M = 10_000.0
+"""Points, bounds and radii beyond this many metres are not of a building."""
+
+# each member, its dtype kinds and its dimensions; None: any length
+_MEMBERS: dict[str, tuple[str, tuple[int | None, ...]]] = {
+    "start": ("fiu", (3,)), "goal": ("fiu", (3,)), "reference": ("fiu", (None, 3)),
+    "path": ("fiu", (None, 3)), "step_ends": ("iu", (None,)), "navigable": ("b", (None, None)),
+    "meta": ("U", ()),
+}  # fmt: skip
+
+
+def _member_arrays(archive: zipfile.ZipFile) -> dict[str, npt.NDArray[Any]]:
+    """Each member of a map archive, its size checked before it is decompressed and its dtype
+    and shape after (no pickle, no object arrays)."""
+    infos = archive.infolist()
+    names = [info.filename.removesuffix(".npy") for info in infos]
+    unknown = sorted(set(names) - set(_MEMBERS))
+    if unknown or len(set(names)) != len(names):
+        raise ValueError(f"unexpected members {unknown[:5] or 'repeated'} (a map has "
+                         f"{', '.join(_MEMBERS)})")  # fmt: skip
+    if sum(info.file_size for info in infos) > MAX_MAP_BYTES:
+        raise ValueError(f"its members hold {sum(i.file_size for i in infos)} bytes "
+                         f"decompressed, over {MAX_MAP_BYTES}")  # fmt: skip
+    arrays = {}
+    for info, name in zip(infos, names, strict=True):
+        with archive.open(info) as member:
+            array = np.lib.format.read_array(member, allow_pickle=False)
+        kinds, dims = _MEMBERS[name]
+        if (
+            array.dtype.kind not in kinds
+            or array.ndim != len(dims)
+            or any(d is not None and n != d for n, d in zip(array.shape, dims, strict=True))
+        ):
+            raise ValueError(f"{name}: expected {len(dims)}-D of kind {kinds!r} shaped "
+                             f"{dims}, got {array.dtype} {array.shape}")  # fmt: skip
+        arrays[name] = array
+    return arrays
+
+
+def _number(meta: dict[str, Any], key: str, low: float, high: float) -> float:
+    value = meta.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+        raise ValueError(f"meta.{key}: expected a number in [{low:g}, {high:g}], got "
+                         f"{str(value)[:40]}")  # fmt: skip
+    return float(value)
+
+
+def _checked_map(arrays: dict[str, Any]) -> EpisodeMap:
+    for key in ("start", "goal", "reference", "path"):
+        if key not in arrays:
+            raise ValueError(f"no {key!r} member")
+        points = arrays[key]
+        if len(points.reshape(-1, 3)) > MAX_POINTS:
+            raise ValueError(f"{key}: {len(points)} points, over {MAX_POINTS}")
+        if not np.all(np.abs(points.astype(np.float64)) <= MAX_COORDINATE_M):
+            raise ValueError(f"{key}: expected finite coordinates within {MAX_COORDINATE_M:g} m")
+    meta = json.loads(str(arrays["meta"])) if "meta" in arrays else None
+    if not isinstance(meta, dict) or meta.get("format") != MAP_FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise ValueError(f"meta: expected a JSON object of format {MAP_FORMAT}, got {got!r}")
+    view = None
+    if "navigable" in arrays:
+        grid = arrays["navigable"]
+        if grid.size > MAX_VIEW_CELLS:
+            raise ValueError(f"navigable: {grid.shape} samples, over {MAX_VIEW_CELLS}")
+        m = _number(meta, "meters_per_pixel", 1e-3, 10.0)
+        view = TopDownView(grid, _number(meta, "lower_x", -MAX_COORDINATE_M, MAX_COORDINATE_M),
+                           _number(meta, "lower_z", -MAX_COORDINATE_M, MAX_COORDINATE_M), m,
+                           _number(meta, "height", -MAX_COORDINATE_M, MAX_COORDINATE_M))  # fmt: skip
+    radius = None if meta.get("goal_radius") is None else _number(meta, "goal_radius", 0.0, 100.0)
+    return EpisodeMap(  # its __post_init__ checks and converts the arrays
+        str(meta.get("episode_id"))[:200], str(meta.get("scene_id"))[:200], arrays["start"],
+        arrays["goal"], radius, arrays["reference"], arrays["path"], view,
+        str(meta.get("why_no_view", ""))[:2000], arrays.get("step_ends", ()),
+    )  # fmt: skip
+
+
 def read_episode_map(path: str | os.PathLike[str]) -> EpisodeMap:
-    """The map written by :func:`write_episode_map`.
+    """The map written by :func:`write_episode_map`, read as an untrusted file: at most
+    :data:`MAX_MAP_BYTES` on disk and decompressed (each member's size is checked before it is
+    decompressed), only the members a map has, each of its dtype and shape, numbers finite and
+    of a building's size (:data:`MAX_COORDINATE_M`, :data:`MAX_VIEW_CELLS`, :data:`MAX_POINTS`).
 
     Raises:
-        TraceError: the file is not such a map (naming what is wrong with it).
+        TraceError: the file is not such a map (naming the file and what is wrong with it).
     """
     name = os.fspath(path)
     try:
         with open(name, "rb") as file:  # else numpy says "pickled data" of any other file
+            size = os.fstat(file.fileno()).st_size
+            if size > MAX_MAP_BYTES:
+                raise ValueError(f"{size} bytes, over the {MAX_MAP_BYTES} a map may have")
             if not zipfile.is_zipfile(file):
                 raise ValueError("expected a numpy .npz archive (a zip file), got other bytes")
-        with np.load(name, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
-        meta = json.loads(str(arrays["meta"]))
-        if not isinstance(meta, dict) or meta.get("format") != MAP_FORMAT:
-            raise ValueError(f"expected format {MAP_FORMAT}, got {meta.get('format')!r}")
-        view = None
-        if "navigable" in arrays:
-            view = TopDownView(arrays["navigable"], float(meta["lower_x"]), float(meta["lower_z"]),
-                               float(meta["meters_per_pixel"]), float(meta["height"]))  # fmt: skip
-        radius = meta.get("goal_radius")
-        return EpisodeMap(  # its __post_init__ checks and converts the arrays
-            str(meta["episode_id"]), str(meta["scene_id"]), arrays["start"], arrays["goal"],
-            None if radius is None else float(radius), arrays["reference"], arrays["path"],
-            view, str(meta.get("why_no_view", "")), arrays.get("step_ends", ()),
-        )  # fmt: skip
-    except (OSError, ValueError, KeyError, TypeError, InvalidInputError) as err:
+            file.seek(0)
+            with zipfile.ZipFile(file) as archive:
+                arrays = _member_arrays(archive)
+        return _checked_map(arrays)
+    except (OSError, ValueError, KeyError, TypeError, OverflowError, InvalidInputError,
+            zipfile.BadZipFile, EOFError) as err:  # fmt: skip
         raise TraceError(f"{name}: not a {MAP_FORMAT} map file: {err}") from err

@@ -12,9 +12,12 @@ import hashlib
 import html
 import json
 import math
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
+from .errors import TraceError
 from .records import FORMAT, StepRecord, Trace, read_trace
 
 __all__ = ["episode_page", "report_page", "write_episode_page", "write_report_pages"]
@@ -64,27 +67,70 @@ def _e(value: Any) -> str:
     return html.escape(str(value), quote=True)
 
 
-def _image(folder: Path, ref: Any) -> str:
-    """An ``<img>`` of a kept image, or a line saying why it cannot be shown."""
-    path = folder / ref.path
+MAX_IMAGE_BYTES = 8 * 1024 * 1024
+"""The largest kept image a page embeds (a prompt's JPEG is tens of kilobytes)."""
+
+
+def kept_image(trace_path: Path, name: str) -> bytes:
+    """The bytes of an image a trace names, read only from the trace's own images folder
+    (``<trace stem>.images/``): a relative name without ``..``, a regular file inside that
+    folder once symlinks are resolved, at most :data:`MAX_IMAGE_BYTES`; opened without
+    blocking, so that a FIFO or a device named by a hostile trace cannot hang or fill memory.
+
+    Raises:
+        TraceError: why the image is not one of the trace's own (the page shows it as a note).
+    """
+    folder = trace_path.with_suffix(".images")
+    parts = name.split("/")
+    if (
+        name.startswith("/")
+        or "\\" in name
+        or any(p in ("", ".", "..") for p in parts)
+        or (len(parts) != 2 or parts[0] != folder.name)
+    ):
+        raise TraceError(f"{name[:120]!r} is not a file of the trace's images folder "
+                         f"({folder.name}/)")  # fmt: skip
     try:
-        data = path.read_bytes()
-    except OSError:
-        return f'<p class="warn">{_e(ref.label)}: {_e(ref.path)} is missing</p>'
+        resolved = (trace_path.parent / name).resolve(strict=True)
+        inside = resolved.parent == folder.resolve(strict=True)
+    except (OSError, RuntimeError) as err:
+        raise TraceError(f"{name[:120]!r} is missing") from err
+    if not inside:
+        raise TraceError(f"{name[:120]!r} leads outside the trace's images folder")
+    try:
+        fd = os.open(resolved, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0))
+    except OSError as err:
+        raise TraceError(f"{name[:120]!r} cannot be read ({err.strerror})") from err
+    with os.fdopen(fd, "rb") as file:
+        info = os.fstat(file.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise TraceError(f"{name[:120]!r} is not a regular file")
+        if info.st_size > MAX_IMAGE_BYTES:
+            raise TraceError(f"{name[:120]!r} is {info.st_size} bytes, over the "
+                             f"{MAX_IMAGE_BYTES} an image may have")  # fmt: skip
+        return file.read(MAX_IMAGE_BYTES + 1)[:MAX_IMAGE_BYTES]
+
+
+def _image(trace_path: Path, ref: Any) -> str:
+    """An ``<img>`` of a kept image, or a line saying why it cannot be shown."""
+    try:
+        data = kept_image(trace_path, str(ref.path))
+    except TraceError as err:
+        return f'<p class="warn">{_e(ref.label)}: {_e(err)}</p>'
     if hashlib.sha256(data).hexdigest() != ref.sha256:
         return f'<p class="warn">{_e(ref.label)}: {_e(ref.path)} differs from the recorded one</p>'
     uri = "data:image/jpeg;base64," + base64.b64encode(data).decode("ascii")
     return f'<img src="{uri}" alt="{_e(ref.label)}">'
 
 
-def _views(folder: Path, record: StepRecord) -> str:
+def _views(trace_path: Path, record: StepRecord) -> str:
     if not record.images:
         return '<p class="note">No images kept for this step (the run kept none: --images).</p>'
     figures = []
     for k, ref in enumerate(record.images):
         tags = record.tags[k] if k < len(record.tags) else []
         names = ", ".join(tags) if tags else "no objects recognised"
-        figures.append(f"<figure>{_image(folder, ref)}<figcaption>{_e(ref.label)}"
+        figures.append(f"<figure>{_image(trace_path, ref)}<figcaption>{_e(ref.label)}"
                        f'<div class="tags">{_e(names)}</div></figcaption></figure>')  # fmt: skip
     return f'<div class="views">{"".join(figures)}</div>'
 
@@ -103,11 +149,11 @@ def _decision(dumped: dict[str, Any]) -> str:
     return _rows([(k, decision[k]) for k in keys if k in decision])
 
 
-def _step(folder: Path, record: StepRecord, path_map: str = "") -> str:
+def _step(trace_path: Path, record: StepRecord, path_map: str = "") -> str:
     dumped = record.model_dump(mode="json")
     parts = [f'<section class="step" id="step-{record.index}">',
              f"<h2>Step {record.index} &middot; {_e(record.phase)}</h2>",
-             _views(folder, record), path_map]  # fmt: skip
+             _views(trace_path, record), path_map]  # fmt: skip
     if record.sentences:
         items = "".join(f"<li>{_e(s)}</li>" for s in record.sentences)
         parts.append(f'<ul class="sentences">{items}</ul>')
@@ -262,7 +308,6 @@ def _maps(trace: Trace, source: _MapSource) -> tuple[str, dict[int, str]]:
 def episode_page(trace: Trace, trace_path: Path, scene_file: Path | None = None) -> str:
     """The page of a trace read back from ``trace_path`` (its images, scene and map file are
     found beside it); ``scene_file`` the built-in simulator's scene, for the map."""
-    folder = trace_path.parent
     header = trace.header
     result = trace.result
     outcome = "unfinished (the trace has no result line)"
@@ -277,7 +322,7 @@ def episode_page(trace: Trace, trace_path: Path, scene_file: Path | None = None)
         banner += '<p class="warn">The trace\'s last line was cut off; it is left out.</p>'
     config = header.get("config") or {}
     whole, per_step = _maps(trace, _MapSource(trace_path, scene_file))
-    steps = "\n".join(_step(folder, r, per_step.get(r.index, "")) for r in trace.records)
+    steps = "\n".join(_step(trace_path, r, per_step.get(r.index, "")) for r in trace.records)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">

@@ -236,7 +236,14 @@ def _eval_offline(args: argparse.Namespace) -> int:
         print(report.markdown())
         print(f"Wrote {json_path} and {md_path} (no model was asked)")
         return 0
-    pairs = replay_rows(folder, rows, episodes, make_environment, scoring)
+    from ..errors import InvalidInputError
+    from ..eval.costs import table_of
+
+    try:
+        prices = table_of(settings.get("prices"))
+    except InvalidInputError as err:
+        raise CommandError(f"{folder}/results.jsonl: settings: {err}") from err
+    pairs = replay_rows(folder, rows, episodes, make_environment, scoring, prices)
     differing = [a.key for a, b in pairs if comparable(a) != comparable(b)]
     print(f"Replayed {len(pairs)} run(s) from their traces: {len(pairs) - len(differing)} "
           "reproduced their rows exactly (measured seconds and trace names aside)")  # fmt: skip
@@ -345,6 +352,10 @@ def run_arm(args: argparse.Namespace, config: Any, out: Path, max_cost_usd: floa
                 "seed": args.seed or 0, "dataset": args.dataset, "tagger": tagger_name(args),
                 "order": args.order, "stream": streams(choice, openai),
                 "sampling": sampling(choice, openai)}  # fmt: skip
+    from ..eval.costs import own_prices
+
+    if own_prices(prices):  # the run's own prices, so that a replay prices its rows the same
+        settings["prices"] = own_prices(prices)
     out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
         episodes, make_environment, make_navigator, runs=args.runs, workers=args.workers,

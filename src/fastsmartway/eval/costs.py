@@ -16,7 +16,7 @@ from .._checks import non_negative
 from ..errors import InvalidInputError
 from ..protocols import Usage
 
-__all__ = ["PRICES", "PRICES_DATE", "Price", "cost_usd", "price_for"]
+__all__ = ["PRICES", "PRICES_DATE", "Price", "cost_usd", "own_prices", "price_for", "table_of"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,3 +85,39 @@ def cost_usd(
         + usage.completion_tokens * price.output_per_m
     ) / 1e6
     return dollars if math.isfinite(dollars) else None
+
+
+def own_prices(table: Mapping[str, Price]) -> dict[str, dict[str, float]]:
+    """The entries of ``table`` that are not the package's (``--price-in/--price-out``,
+    ``--price-file``), JSON-ready for a run's settings (a replay prices its rows the same)."""
+    return {
+        name: {"input": p.input_per_m, "cached_input": p.cached_input_per_m,
+               "output": p.output_per_m}
+        for name, p in sorted(table.items()) if PRICES.get(name) != p
+    }  # fmt: skip
+
+
+def table_of(own: object) -> dict[str, Price]:
+    """The price table a run recorded (:func:`own_prices`) on top of the package's.
+
+    Raises:
+        InvalidInputError: not ``{model: {input, cached_input, output}}`` in USD per million
+            tokens (a results file is read as untrusted).
+    """
+    table = dict(PRICES)
+    if own is None:
+        return table
+    if not isinstance(own, dict):
+        raise InvalidInputError(f"prices: expected {{model: {{input, cached_input, output}}}}, "
+                                f"got {type(own).__name__}")  # fmt: skip
+    for name, p in own.items():
+        fields = ("input", "cached_input", "output")
+        if not isinstance(p, dict) or set(p) != set(fields):
+            raise InvalidInputError(
+                f"prices: {str(name)[:80]!r}: expected {{input, cached_input, output}}"
+            )
+        values = [p[f] for f in fields]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            raise InvalidInputError(f"prices: {str(name)[:80]!r}: expected numbers (USD per 1M)")
+        table[str(name)] = Price(*(float(v) for v in values))
+    return table

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,7 @@ from ..navigator import Navigator
 from ..records import read_trace
 from ..replay import TraceMLLM, TraceTagger
 from ..scheduling import Scheduling
+from .costs import Price
 from .report import Report
 from .results import EpisodeRow, ResultsFile
 from .runner import Environment, run_episode, score_episode
@@ -104,9 +105,11 @@ def replay_rows(
     episodes: Sequence[Episode],
     make_environment: Callable[[], Environment],
     scoring: Scoring,
+    prices: Mapping[str, Price] | None = None,
 ) -> list[tuple[EpisodeRow, EpisodeRow]]:
     """Each scored row with a trace, run again from its trace's replies: ``(recorded,
-    replayed)``. Error rows are left out (their failed calls cannot be replayed)."""
+    replayed)``, its cost at ``prices`` (the run's, ``costs.table_of(settings["prices"])``).
+    Error rows are left out (their failed calls cannot be replayed)."""
     by_id = _by_id(episodes, rows, str(folder))
     pairs = []
     for row in rows:
@@ -114,7 +117,7 @@ def replay_rows(
             continue
         factory = _FromTrace(Path(folder) / row.trace)
         again = run_episode(by_id[row.episode_id], make_environment, factory, run=row.run,
-                            scoring=scoring)  # fmt: skip
+                            scoring=scoring, prices=prices)  # fmt: skip
         pairs.append((row, again))
     return pairs
 

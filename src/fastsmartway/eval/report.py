@@ -239,6 +239,8 @@ class Report(BaseModel):
             " and stop called" if self.require_stop else " (stop not required)"
         )
         profile = (self.settings.get("config") or {}).get("motion_profile")
+        ran = sorted({r.motion_profile for r in self.rows if r.motion_profile})
+        profile = ", ".join(ran) if ran else profile  # what the navigators ran under
         lines = []
         summary = self.error_summary()
         if summary is not None:

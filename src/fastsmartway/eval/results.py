@@ -3,25 +3,62 @@ line, read back to resume (``docs/evaluation.md``, "Results files")."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..errors import DatasetError
 from ..scheduling import Scheduling
 
-__all__ = ["FORMAT", "MAX_RESULTS_BYTES", "EpisodeRow", "ResultsFile", "differences"]
+__all__ = ["FORMAT", "MAX_RESULTS_BYTES", "EpisodeRow", "ResultsFile", "differences", "file_stem"]
 
-FORMAT = "fastsmartway-results/3"
+FORMAT = "fastsmartway-results/4"
 """The results-file format written: a settings line with this format, then one row a line.
 Version 3: the settings' ``config`` is the agent's policy only (``AgentConfig``; the scheduling
-settings ``structured_output``, ``tagging``, ``look_ahead`` are ``Scheduling``'s)."""
+settings ``structured_output``, ``tagging``, ``look_ahead`` are ``Scheduling``'s). Version 4:
+a row may name the ``motion_profile`` its navigator ran under, and its trace is a file name made
+safe from the episode id (:func:`file_stem`)."""
 
-READABLE_FORMATS = ("fastsmartway-results/2", FORMAT)
+READABLE_FORMATS = ("fastsmartway-results/2", "fastsmartway-results/3", FORMAT)
 """The formats read (a version 2 file's ``config`` is read without its scheduling settings)."""
+
+MAX_STEM_CHARS = 80
+"""The longest file stem made from an episode id (longer ids are cut and hashed)."""
+
+_SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+def file_stem(episode_id: str, run: int) -> str:
+    """The file stem of an episode run's trace, map and page: ``<id>-run<run>`` when the id is
+    a plain name (letters, digits, ``._-``, not starting with a dot, at most 80 characters);
+    otherwise every other character replaced by ``_``, cut to 60 characters and followed by
+    the first 12 hex digits of the id's SHA-256, so that no two ids share a stem and no stem
+    holds a separator or ``..`` (``docs/evaluation.md``, "Files named from episode ids"). The
+    row keeps both the id and the trace's name."""
+    if _SAFE.fullmatch(episode_id) and len(episode_id) <= MAX_STEM_CHARS:
+        return f"{episode_id}-run{run}"
+    cleaned = re.sub(r"[^A-Za-z0-9._-]", "_", episode_id)[:60].lstrip(".") or "episode"
+    digest = hashlib.sha256(episode_id.encode("utf-8", "surrogatepass")).hexdigest()[:12]
+    return f"{cleaned}-{digest}-run{run}"
+
+
+def _relative_file(value: str | None) -> str | None:
+    """A trace a row names: a relative POSIX path with no ``..`` (a results file from elsewhere
+    cannot point a reader outside its folder)."""
+    if value is None:
+        return None
+    parts = value.split("/")
+    if value.startswith("/") or "\\" in value or any(p in ("", ".", "..") for p in parts):
+        raise ValueError(
+            f"trace: expected a relative path inside the eval's folder, got {value[:120]!r}"
+        )
+    return value
+
 
 DistanceKind = Literal["geodesic", "euclidean"]
 
@@ -80,7 +117,8 @@ class EpisodeRow(BaseModel):
     tagging_tokens: Count = 0
     tagging_cost_usd: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] | None = 0.0
     distance: DistanceKind = "geodesic"
-    trace: str | None = None
+    trace: Annotated[str | None, AfterValidator(_relative_file)] = None
+    motion_profile: str | None = None
     positions: list[list[float]] = Field(default_factory=list)
     endpoints: list[list[float]] = Field(default_factory=list)
 
@@ -101,12 +139,29 @@ class EpisodeRow(BaseModel):
         return (self.episode_id, self.run)
 
 
-def differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """``"key: old then, new now"`` for each setting that differs."""
-    keys = sorted(set(old) | set(new))
-    return [
-        f"{k}: {old.get(k)!r} then, {new.get(k)!r} now" for k in keys if old.get(k) != new.get(k)
-    ]
+def differences(old: Any, new: Any, path: str = "") -> list[str]:
+    """``"path: old then, new now"`` for each setting that differs, nested settings by their
+    dotted path (``config.max_steps: 4 then, 5 now``), each value shown in at most 80
+    characters (a mismatch is one readable line, never the whole configuration twice)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        found: list[str] = []
+        for key in sorted(set(old) | set(new), key=str):
+            where = f"{path}.{key}" if path else str(key)
+            found += differences(old.get(key, _ABSENT), new.get(key, _ABSENT), where)
+        return found
+    if old == new:
+        return []
+    return [f"{path or '(settings)'}: {_shown(old)} then, {_shown(new)} now"]
+
+
+_ABSENT = object()
+
+
+def _shown(value: Any) -> str:
+    if value is _ABSENT:
+        return "(absent)"
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def _header(settings: dict[str, Any]) -> str:

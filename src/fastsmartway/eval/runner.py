@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import _checks
+from ..coordination import state_for
 from ..episode import Episode
 from ..errors import CapReachedError, InvalidInputError
 from ..navigator import Navigator
@@ -33,8 +34,8 @@ from . import metrics
 from .costs import Price, cost_usd, price_for
 from .outcomes import infrastructure_failure
 from .report import Report
-from .results import EpisodeRow, ResultsFile
-from .schedule import Budget, check_picklable, run_jobs
+from .results import EpisodeRow, ResultsFile, file_stem
+from .schedule import Budget, check_picklable, read_ledger, run_jobs
 from .scoring import Scoring, score_path
 
 log = logging.getLogger("fastsmartway.eval")
@@ -94,16 +95,22 @@ def _compact(positions: Sequence[Sequence[float]]) -> list[list[float]]:
 
 
 def _trace_path(trace_dir: str | None, episode: Episode, run: int) -> Path | None:
-    """A fresh trace file for this attempt at the run (an earlier attempt's trace is kept)."""
+    """A fresh trace file for this attempt at the run, named by :func:`file_stem` (an earlier
+    attempt's trace is kept; nothing existing is ever overwritten, and the name cannot leave
+    ``trace_dir``, whatever the episode id holds)."""
     if trace_dir is None:
         return None
     folder = Path(trace_dir)
-    stem = f"{episode.episode_id}-run{run}"
-    path, attempt = folder / f"{stem}.jsonl", 1
-    while path.exists():
-        attempt += 1
-        path = folder / f"{stem}-attempt{attempt}.jsonl"
-    return path
+    folder.mkdir(parents=True, exist_ok=True)
+    stem = file_stem(str(episode.episode_id), run)
+    for attempt in range(1, 10_000):
+        name = f"{stem}.jsonl" if attempt == 1 else f"{stem}-attempt{attempt}.jsonl"
+        path = folder / name
+        siblings = (path, path.with_suffix(".map.npz"), path.with_suffix(".html"),
+                    path.with_suffix(".images"))  # fmt: skip
+        if not any(os.path.lexists(p) for p in siblings):
+            return path  # (one run of one id runs at a time: an evaluation's keys are unique)
+    raise InvalidInputError(f"{folder}: 10,000 attempts at {stem} already; clean the folder")
 
 
 class EpisodeWalk:
@@ -123,6 +130,23 @@ class EpisodeWalk:
         self.positions: list[Vec3] = []
         self.endpoints: list[Vec3] = []  # where each step ended (the dense path replaces
         # ``positions`` at the end; these stay)
+
+    def counted_usd(self, record: StepRecord) -> float:
+        """What a step counts toward the cap: the dollars of the tokens the server reported,
+        plus, for each billed call whose tokens are unknown (no usage block, an abandoned call),
+        a ceiling: the dearest step seen so far, or the most that call could cost
+        (:func:`call_ceiling_usd`), whichever is more (``docs/evaluation.md``, "A cap that
+        holds"). The row's ``cost_usd`` stays the reported tokens' dollars."""
+        model = record.model or getattr(self.navigator.mllm, "model", None)
+        known = cost_usd(sum_usage([record.usage, record.tagging_usage]), model, self.prices)
+        unknown = unknown_calls(record)
+        if not unknown:
+            return known or 0.0
+        mllm = self.navigator.mllm
+        most = call_ceiling_usd(record, price_for(model, self.prices),
+                                getattr(mllm, "max_tokens", None), getattr(mllm, "detail", None))  # fmt: skip
+        dearest = 0.0 if self.budget is None else self.budget.step_usd
+        return (known or 0.0) + unknown * max(most, dearest)
 
     def run(
         self,
@@ -150,8 +174,7 @@ class EpisodeWalk:
                 if on_step is not None:
                     on_step(record)
                 if budget is not None:  # the decision's and the tagger's tokens alike
-                    spent = sum_usage([record.usage, record.tagging_usage])
-                    budget.spend(self.key, cost_usd(spent, record.model, self.prices) or 0.0)
+                    budget.spend(self.key, self.counted_usd(record))
                 self.positions.append(tuple(env.position()))  # type: ignore[arg-type]
         finally:
             navigator.close()
@@ -159,6 +182,35 @@ class EpisodeWalk:
         if isinstance(env, DensePath):
             self.positions = [tuple(p) for p in env.path()]  # type: ignore[misc]
         return navigator.result()
+
+
+def unknown_calls(record: StepRecord) -> int:
+    """The billed model calls of a step whose tokens are unknown: every decision call when the
+    step has no usage (its replies, re-asks included, or the one call a failure ended), and the
+    tagger's (``tagging_usage_unknown``)."""
+    called = len(record.replies) or int((record.failure or "").startswith("mllm"))
+    return (called if record.usage is None else 0) + record.tagging_usage_unknown
+
+
+CEILING_MAX_TOKENS = 4096
+"""The reply tokens a call is priced at when the client does not say its ``max_tokens``."""
+
+
+def call_ceiling_usd(
+    record: StepRecord, price: Price | None, max_tokens: int | None, detail: str | None
+) -> float:
+    """The most one call of this step could cost: every prompt character a token (o200k never
+    makes more tokens than the text has UTF-8 bytes, and the prompts are ASCII), the images at
+    their most (``detail="low"``: 85 tokens; else 1,445, a 768 x 2048 image at ``high``), 64
+    tokens of chat formatting, and ``max_tokens`` of reply, all at the model's price."""
+    if price is None:
+        return 0.0
+    from ..tokens import image_tokens
+
+    per_image = image_tokens(768, 2048, "high") if detail != "low" else image_tokens(1, 1, "low")
+    prompt = record.prompt_chars + record.prompt_images * per_image + 64
+    reply = max_tokens if isinstance(max_tokens, int) and max_tokens > 0 else CEILING_MAX_TOKENS
+    return (prompt * price.input_per_m + reply * price.output_per_m) / 1e6
 
 
 def _write_map(trace: Path, episode: Episode, env: Environment, walk: EpisodeWalk) -> None:
@@ -173,7 +225,8 @@ def _write_map(trace: Path, episode: Episode, env: Environment, walk: EpisodeWal
             why = f"the top-down view failed: {type(err).__name__}: {err}"
             log.warning("episode %s: %s", episode.episode_id, why)
     episode_map = EpisodeMap.of(episode, walk.positions, view, why, walk.endpoints)
-    write_episode_map(trace.with_suffix(".map.npz"), episode_map)
+    with trace.with_suffix(".map.npz").open("xb") as target:  # never over an existing file
+        write_episode_map(target, episode_map)
 
 
 def _usage_fields(
@@ -246,6 +299,7 @@ def run_episode(
         env = make_environment()
         env.reset(episode)
         walk = EpisodeWalk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
+        base["motion_profile"] = walk.navigator.config.motion_profile
         result = walk.run(episode, trace)
         if trace is not None and trace.is_file():
             _write_map(trace, episode, env, walk)
@@ -267,14 +321,31 @@ def run_episode(
 
 
 def _budget(
-    max_cost_usd: float | None, known: list[EpisodeRow], pool: concurrent.futures.Executor
+    max_cost_usd: float | None,
+    old: list[EpisodeRow],
+    pool: concurrent.futures.Executor,
+    results: ResultsFile | None,
 ) -> Budget:
-    """The cap's budget: what the results file spent already (errored attempts too) counts, and
-    its dearest step is the first estimate of a call; shared across processes unless threads."""
-    spent = sum(r.cost_usd or 0.0 for r in known)
-    step = max(((r.cost_usd or 0.0) / max(1, r.steps) for r in known), default=0.0)
-    threads = isinstance(pool, concurrent.futures.ThreadPoolExecutor)
-    return Budget(max_cost_usd, spent, step_usd=step, shared=not threads)
+    """The cap's budget: what the results file spent already counts: its spend ledger's total
+    (every step of every invocation, a killed one's too), or, for a file written before the
+    ledger, its rows' costs (errored attempts too), which then start the ledger. The dearest
+    step is the first estimate of a call. Shared by every worker of ``pool``."""
+    rows_spent = sum(r.cost_usd or 0.0 for r in old)
+    step = max(((r.cost_usd or 0.0) / max(1, r.steps) for r in old), default=0.0)
+    ledger = None
+    spent = rows_spent
+    if results is not None:
+        ledger = results.path.with_name(results.path.name + ".spend")
+        if not old and ledger.exists():
+            ledger.unlink()  # a new results file: an old ledger beside it is not its spend
+        if ledger.exists():
+            spent, dearest = read_ledger(ledger)
+            spent, step = max(spent, rows_spent), max(step, dearest)
+        elif rows_spent > 0:  # a file from before the ledger: its rows start it
+            ledger.write_text(json.dumps({"key": "(rows)", "usd": rows_spent}) + "\n",
+                              encoding="utf-8")  # fmt: skip
+    state = state_for(pool, {}) if max_cost_usd is not None or ledger is not None else None
+    return Budget(max_cost_usd, spent, step_usd=step, state=state, ledger=ledger)
 
 
 def _checked(
@@ -285,9 +356,6 @@ def _checked(
     prices: Mapping[str, Price] | None = None,
 ) -> list[Episode]:
     model = settings.get("model")
-    if (settings.get("config") or {}).get("motion_profile") == "safe":
-        log.warning("this evaluation runs under the safe motion profile: clamped motion is not "
-                    "the paper's (motion_profile='paper' reproduces it; docs/evaluation.md)")  # fmt: skip
     if max_cost_usd is not None and isinstance(model, str) and price_for(model, prices) is None:
         raise InvalidInputError(
             f"max_cost_usd: the model {model!r} (settings) has no price, so the cap could not "
@@ -326,7 +394,13 @@ class _Recorder:
     results: ResultsFile | None
     bar: Callable[[dict[tuple[str, int], EpisodeRow]], None] | None
 
+    warned: bool = False
+
     def __call__(self, row: EpisodeRow) -> None:
+        if row.motion_profile == "safe" and not self.warned:  # what the navigator ran under
+            self.warned = True
+            log.warning("this evaluation runs under the safe motion profile: clamped motion is not "
+                        "the paper's (motion_profile='paper' reproduces it; docs/evaluation.md)")  # fmt: skip
         self.rows[row.key] = row
         if self.results is not None:
             self.results.append(row)
@@ -440,13 +514,15 @@ def evaluate(
         scoring=scoring, prices=prices, trace_dir=None if trace_dir is None else os.fspath(trace_dir),
     )  # fmt: skip
     known = [r for r in old if r.key in plan.order]
-    budget = _budget(max_cost_usd, known, pool)
+    budget: Budget | None = None
     try:
+        budget = _budget(max_cost_usd, old, pool, results)
         check_picklable(pool, make_environment=make_environment, make_navigator=make_navigator)
         stopped = run_jobs(jobs, job, pool, record, budget, scoring.distance, workers, known)
     finally:
         record.close()
-        budget.close()
+        if budget is not None:
+            budget.close()
         if own:
             pool.shutdown(wait=True)
     counts = {"resumed": len(plan.resumed(old)), "retried": len(retried)}

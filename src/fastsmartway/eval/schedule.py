@@ -5,16 +5,18 @@ reserved before it is spent), and the re-run of jobs a dead worker took down wit
 from __future__ import annotations
 
 import concurrent.futures
+import json
+import os
 import pickle
-import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from ..coordination import LocalState, SharedState
 from ..episode import Episode
-from ..errors import InvalidInputError
+from ..errors import DatasetError, InvalidInputError
 from .results import EpisodeRow
 
-__all__ = ["Budget", "check_picklable", "run_jobs"]
+__all__ = ["Budget", "check_picklable", "read_ledger", "run_jobs"]
 
 Job = tuple[Episode, int]
 
@@ -24,14 +26,18 @@ class Budget:
     far, and the cap. Shared by the scheduler and every running episode, which asks before each
     model call (:meth:`may_call`) and reports each step's cost (:meth:`spend`).
 
-    Across processes (a process pool, Dask on this machine) the counters live in a
-    ``multiprocessing`` manager the workers reach over a local socket; in threads, in a dict.
+    The counters are a :class:`~fastsmartway.coordination.SharedState` (in this process for
+    threads, a manager for a process pool, Dask's primitives for a Dask client's executor).
+    Every step's spend is also appended to the ``ledger`` file beside the results, as it
+    happens, so that a run killed mid-episode (``kill -9``) leaves its spend behind for the next
+    invocation's cap (``docs/evaluation.md``, "A cap that holds").
 
     Args:
-        max_usd: the cap (None: no cap, nothing is checked).
-        spent_usd: the cost of the runs already done (a resumed file's rows).
-        step_usd: the dearest step seen so far (from those rows), the first estimate of a call.
-        shared: keep the counters in a manager process (for pools of processes).
+        max_usd: the cap (None: no cap, nothing is checked; the ledger is still written).
+        spent_usd: what earlier invocations spent (the ledger's total, else the file's rows).
+        step_usd: the dearest step seen so far, the first estimate of a call.
+        state: where the counters live (by default in this process).
+        ledger: the spend ledger to append to, or None.
     """
 
     def __init__(
@@ -40,40 +46,34 @@ class Budget:
         spent_usd: float = 0.0,
         *,
         step_usd: float = 0.0,
-        shared: bool = False,
+        state: SharedState | None = None,
+        ledger: str | os.PathLike[str] | None = None,
     ):
         self.max_usd = max_usd
-        self._manager: Any = None
-        if shared and max_usd is not None:
-            import multiprocessing
-
-            self._manager = multiprocessing.Manager()
-            self._live: Any = self._manager.dict()
-            self._lock: Any = self._manager.Lock()
-        else:
-            self._live = {}
-            self._lock = threading.Lock()
-        self._live["done"] = float(spent_usd)
-        self._live["step_max"] = float(step_usd)
-
-    def __getstate__(self) -> dict[str, Any]:
-        if self.max_usd is not None and self._manager is None:
-            raise TypeError("a thread-pool Budget does not cross processes (make it shared=True)")
-        return {"max_usd": self.max_usd, "_live": self._live, "_lock": self._lock, "_manager": None}
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
+        initial = {"done": float(spent_usd), "step_max": float(step_usd)}
+        self._state: SharedState = LocalState(initial) if state is None else state
+        if state is not None:
+            with state.held() as live:
+                live.update(initial)
+        self.ledger = None if ledger is None else os.fspath(ledger)
 
     @property
     def handle(self) -> Budget | None:
-        """What a running episode is given: this budget, or None when there is no cap."""
-        return None if self.max_usd is None else self
+        """What a running episode is given: this budget, or None when there is neither a cap
+        nor a ledger."""
+        return None if self.max_usd is None and self.ledger is None else self
 
     @property
     def spent_usd(self) -> float:
         """Finished runs' cost plus what running ones have spent so far."""
-        with self._lock:
-            return float(sum(v for k, v in self._live.items() if k != "step_max"))
+        with self._state.held() as live:
+            return _spent(live)
+
+    @property
+    def step_usd(self) -> float:
+        """The dearest step seen so far (unknown-usage calls at their ceiling)."""
+        with self._state.held() as live:
+            return float(live["step_max"])
 
     def may_call(self, key: str, next_call_usd: float | None = None) -> bool:
         """Whether the next model call of run ``key`` fits under the cap: the spend so far
@@ -82,29 +82,36 @@ class Budget:
         workers checking at the same moment cannot all pass on the same dollars."""
         if self.max_usd is None:
             return True
-        with self._lock:
-            spent = sum(v for k, v in self._live.items() if k != "step_max")
-            estimate = self._live["step_max"] if next_call_usd is None else next_call_usd
-            if spent + estimate > self.max_usd:
+        with self._state.held() as live:
+            estimate = live["step_max"] if next_call_usd is None else next_call_usd
+            if _spent(live) + estimate > self.max_usd:
                 return False
-            self._live[f"pending:{key}"] = estimate
+            live[f"pending:{key}"] = estimate
             return True
 
     def spend(self, key: str, usd: float) -> None:
-        """Run ``key`` spent ``usd`` on one step (its reservation, if any, is released)."""
-        if self.max_usd is None:
-            return
-        with self._lock:
-            self._live.pop(f"pending:{key}", None)
-            self._live[key] = self._live.get(key, 0.0) + usd
-            self._live["step_max"] = max(self._live["step_max"], usd)
+        """Run ``key`` spent ``usd`` on one step (its reservation, if any, is released); the
+        ledger gets a line at once."""
+        self._record(key, usd)
+        with self._state.held() as live:
+            live.pop(f"pending:{key}", None)
+            live[key] = live.get(key, 0.0) + usd
+            live["step_max"] = max(live["step_max"], usd)
+
+    def _record(self, key: str, usd: float) -> None:
+        if self.ledger is not None and usd > 0:
+            with open(self.ledger, "a", encoding="utf-8") as file:  # one short line: appended
+                file.write(json.dumps({"key": key, "usd": usd}) + "\n")  # whole (O_APPEND)
 
     def finish(self, key: str, row: EpisodeRow) -> None:
-        """Run ``key`` ended: its row's cost replaces what it reported step by step."""
-        with self._lock:
-            self._live.pop(key, None)
-            self._live.pop(f"pending:{key}", None)
-            self._live["done"] = self._live["done"] + (row.cost_usd or 0.0)
+        """Run ``key`` ended: it counts as the larger of its row's cost and what it reported
+        step by step (which holds unknown-usage calls at their ceiling)."""
+        with self._state.held() as live:
+            counted = live.pop(key, 0.0)
+            live.pop(f"pending:{key}", None)
+            live["done"] = live["done"] + max(counted, row.cost_usd or 0.0)
+        if (row.cost_usd or 0.0) > counted:
+            self._record(key, (row.cost_usd or 0.0) - counted)
         if self.max_usd is not None and row.cost_usd is None and row.total_tokens:
             self.unpriced = row.model or "(no model name)"
 
@@ -121,18 +128,50 @@ class Budget:
         if self.unpriced is not None:
             return False
         estimate = episode_usd or 0.0
-        with self._lock:
-            done = self._live["done"]
+        with self._state.held() as live:
+            done = live["done"]
             committed = sum(
-                max(self._live.get(k, 0.0) + self._live.get(f"pending:{k}", 0.0), estimate)
-                for k in running
+                max(live.get(k, 0.0) + live.get(f"pending:{k}", 0.0), estimate) for k in running
             )
         return bool(done + committed + estimate < self.max_usd)
 
     def close(self) -> None:
-        if self._manager is not None:
-            self._manager.shutdown()
-            self._manager = None
+        self._state.close()
+
+
+def _spent(live: dict[str, Any]) -> float:
+    return float(sum(v for k, v in live.items() if k != "step_max"))
+
+
+def read_ledger(path: str | os.PathLike[str]) -> tuple[float, float]:
+    """The total and the dearest line of a spend ledger (:class:`Budget`), read as an untrusted
+    file: at most ``MAX_LEDGER_BYTES``; a last line cut off by a kill is left out.
+
+    Raises:
+        DatasetError: too large, or a complete line that is not ``{"key", "usd" >= 0}``.
+    """
+    name = os.fspath(path)
+    with open(name, "rb") as file:
+        data = file.read(MAX_LEDGER_BYTES + 1)
+    if len(data) > MAX_LEDGER_BYTES:
+        raise DatasetError(f"{name}: over {MAX_LEDGER_BYTES} bytes; not a spend ledger")
+    lines = data.split(b"\n")
+    total, dearest = 0.0, 0.0
+    for number, line in enumerate(lines[:-1], start=1):  # the last piece never got its newline
+        try:
+            entry = json.loads(line)
+            usd = entry["usd"]
+            if isinstance(usd, bool) or not isinstance(usd, (int, float)) or not 0 <= usd < 1e9:
+                raise ValueError(f"usd: expected dollars >= 0, got {usd!r:.40}")
+        except (ValueError, KeyError, TypeError) as err:
+            raise DatasetError(f"{name}:{number}: not a spend line ({err})") from err
+        total += float(usd)
+        dearest = max(dearest, float(usd))
+    return total, dearest
+
+
+MAX_LEDGER_BYTES = 64 * 1024 * 1024
+"""The largest spend ledger read back (a line per step: millions of steps)."""
 
 
 def check_picklable(pool: concurrent.futures.Executor, **factories: Any) -> None:

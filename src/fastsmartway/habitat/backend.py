@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
+import math
 import os
 import subprocess
 import sys
@@ -20,6 +22,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import SimulatorError
+
+log = logging.getLogger("fastsmartway.habitat")
 
 __all__ = ["BRIDGE_SCRIPT", "BridgeBackend", "HabitatBackend", "TopDownBackend",
            "in_process_backend"]  # fmt: skip
@@ -98,6 +102,8 @@ _SECRET_WORDS = ("KEY", "TOKEN", "SECRET", "PASSWORD", "CREDENTIAL")
 _ARRAY_DTYPES = frozenset(
     {"float32", "float64", "uint8", "uint16", "int16", "int32", "int64", "bool"}
 )
+STDERR_TAIL_BYTES = 64 * 1024
+"""How much of the bridge child's stderr is kept (its last bytes) for the error messages."""
 MAX_HEADER_BYTES = 64 * 1024
 """The longest protocol line the adapter reads from the bridge."""
 MAX_ARRAY_BYTES = 512 * 1024 * 1024
@@ -171,7 +177,7 @@ class BridgeBackend:
                 f"--habitat-python {os.fspath(python)!r}: cannot start it ({err}); expected an "
                 "interpreter that can import habitat_sim"
             ) from err
-        self._stderr: list[str] = []
+        self._stderr = bytearray()  # its last STDERR_TAIL_BYTES
         self._lock = threading.Lock()
         self._timed_out = False
         self._drainer = threading.Thread(target=self._drain, daemon=True)
@@ -183,9 +189,21 @@ class BridgeBackend:
         return not self.failed and self._process.poll() is None
 
     def _drain(self) -> None:
-        assert self._process.stderr is not None
-        for line in self._process.stderr:
-            self._stderr = ([*self._stderr, line.decode("utf-8", "replace").rstrip()])[-20:]
+        """Read the child's stderr as it comes, keeping only its last ``STDERR_TAIL_BYTES`` (a
+        child that writes megabytes cannot grow this process, nor every record's message)."""
+        stream = self._process.stderr
+        assert stream is not None
+        with contextlib.suppress(OSError, ValueError):
+            while chunk := stream.read1(65536):  # type: ignore[attr-defined]
+                self._stderr += chunk
+                del self._stderr[:-STDERR_TAIL_BYTES]
+
+    def stderr_tail(self) -> str:
+        """The last lines of the child's stderr: at most 5 lines and 2,000 characters."""
+        text = bytes(self._stderr).decode("utf-8", "replace")
+        lines = [line.rstrip() for line in text.splitlines() if line.strip()][-5:]
+        tail = " | ".join(lines)
+        return tail if len(tail) <= 2000 else "..." + tail[-1997:]
 
     def _fail(self, call: str, what: str) -> SimulatorError:
         """Kill the bridge (it is never reused) and say why."""
@@ -195,7 +213,7 @@ class BridgeBackend:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 self._process.wait(timeout=5)
         self._release()  # its pipes are closed now, not whenever it is collected
-        tail = " | ".join(self._stderr[-5:]) or "no output"
+        tail = self.stderr_tail() or "no output"
         return SimulatorError(f"the habitat bridge ({self.python}) {what} during {call}: {tail}")
 
     def _died(self, call: str) -> SimulatorError:
@@ -223,7 +241,8 @@ class BridgeBackend:
             finally:
                 watchdog.cancel()
         if "error" in header:
-            raise SimulatorError(f"habitat {call}: {header['error']}: {header.get('message', '')}")
+            kind, message = str(header["error"])[:100], str(header.get("message", ""))[:2000]
+            raise SimulatorError(f"habitat {call}: {kind}: {message}")
         return header.get("ok"), arrays
 
     def _exchange(self, call: str, args: Sequence[Any]) -> tuple[dict[str, Any], list[Any]]:
@@ -234,9 +253,9 @@ class BridgeBackend:
             stdin.write((json.dumps({"call": call, "args": list(args)}) + "\n").encode())
             stdin.flush()
             line = stdout.readline(MAX_HEADER_BYTES + 1)
-        except (BrokenPipeError, OSError) as err:
+        except (BrokenPipeError, OSError, ValueError) as err:
             raise self._died(call) from err
-        if not line:
+        if not line or self._timed_out:  # a line cut short by the watchdog is no answer
             raise self._died(call)
         header = _header(line)
         if isinstance(header, str):
@@ -244,11 +263,18 @@ class BridgeBackend:
         arrays = []
         for dtype, shape in header.get("arrays", []):
             kind = np.dtype(dtype).newbyteorder("<")
-            size = int(np.prod(shape)) * kind.itemsize
-            data = stdout.read(size)
-            if len(data) != size:
+            size = math.prod(shape) * kind.itemsize
+            try:
+                data = stdout.read(size)
+            except (OSError, ValueError) as err:
+                raise self._died(call) from err
+            if len(data) != size or self._timed_out:
                 raise self._died(call)
-            arrays.append(np.frombuffer(data, dtype=kind).reshape(shape).astype(np.dtype(dtype)))
+            try:
+                array = np.frombuffer(data, dtype=kind).reshape(shape).astype(np.dtype(dtype))
+            except (ValueError, TypeError) as err:  # checked in _header; any miss is the same
+                raise self._fail(call, f"broke the protocol ({err})") from err
+            arrays.append(array)
         return header, arrays
 
     def load_scene(self, scene_path: str, navmesh_path: str) -> None:
@@ -284,10 +310,18 @@ class BridgeBackend:
         return arrays[0].astype(bool), [[float(c) for c in corner] for corner in result]
 
     def close(self) -> None:
-        """End the bridge's process and close its pipes, within about 15 s whatever it does."""
+        """End the bridge's process and close its pipes, within about 15 s whatever it does;
+        never raises (what goes wrong is logged)."""
+        try:
+            self._close()
+        except Exception as err:  # closing must not mask the error that led to it
+            log.warning("the habitat bridge (%s) did not close cleanly: %s: %s", self.python,
+                        type(err).__name__, err)  # fmt: skip
+
+    def _close(self) -> None:
         if self.alive:
             previous, self.timeout_s = self.timeout_s, min(self.timeout_s, 5.0)
-            with contextlib.suppress(SimulatorError):  # a dead bridge has nothing left to close
+            with contextlib.suppress(Exception):  # a dead or broken bridge: nothing to close
                 self._call("close")
             self.timeout_s = previous
         if self._process.poll() is None:
@@ -338,11 +372,16 @@ def _header(line: bytes) -> dict[str, Any] | str:
         if not (isinstance(item, list) and len(item) == 2 and item[0] in _ARRAY_DTYPES):
             return f"an array not of an allowed dtype: {item!r:.80}"
         shape = item[1]
-        if not isinstance(shape, list) or not all(
-            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+        if (
+            not isinstance(shape, list)
+            or len(shape) > 4
+            or not all(
+                isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= MAX_ARRAY_BYTES
+                for n in shape
+            )
         ):
             return f"a bad array shape: {shape!r:.80}"
-        total += int(np.prod(shape, dtype=np.float64)) * np.dtype(item[0]).itemsize
+        total += math.prod(shape) * np.dtype(item[0]).itemsize  # exact: Python integers
         if total > MAX_ARRAY_BYTES:
             return f"arrays over {MAX_ARRAY_BYTES} bytes"
     return header

@@ -16,14 +16,31 @@ frames (``ok`` is null) and ``topdown_view``'s grid (``ok`` holds the navmesh bo
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import json
-import math
 import os
 import sys
 
-import numpy as np
+
+def _private_protocol():
+    """The protocol's own descriptors: copies of stdin and stdout, with fd 1 then pointed at
+    stderr, so that whatever else writes to stdout (habitat-sim's renderer prints a "Renderer:"
+    banner from C when it makes its GL context; a print in a plugin, or in anything numpy or the
+    backend imports) cannot shift a reply. Run as a script, this happens before any import but
+    ``os`` and ``sys``."""
+    reader = os.fdopen(os.dup(0), "rb")
+    writer = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    return reader, writer
+
+
+_PROTOCOL = _private_protocol() if __name__ == "__main__" else None
+
+import argparse  # noqa: E402  (after the descriptors are private)
+import importlib  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 CALLS = ("load_scene", "set_agent_state", "get_agent_state", "render", "try_step",
          "geodesic_distance", "topdown_view", "close")  # fmt: skip
@@ -206,17 +223,6 @@ def serve(backend, reader=None, writer=None):
             return
 
 
-def _private_protocol():
-    """The protocol's own descriptors: copies of stdin and stdout, with fd 1 then pointed at
-    stderr, so that whatever else writes to stdout (habitat-sim's renderer prints a "Renderer:"
-    banner from C when it makes its GL context; a print in a plugin) cannot shift a reply."""
-    reader = os.fdopen(os.dup(0), "rb")
-    writer = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)
-    sys.stdout = sys.stderr
-    return reader, writer
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description="fastsmartway's habitat bridge (stdin/stdout)")
     parser.add_argument("--depth", type=int, default=256)
@@ -225,7 +231,7 @@ def main(argv=None):
     parser.add_argument("--height", type=float, default=1.25)
     parser.add_argument("--backend", default="", help="module:Class instead of habitat-sim (tests)")
     args = parser.parse_args(argv)
-    reader, writer = _private_protocol()
+    reader, writer = _PROTOCOL if _PROTOCOL is not None else _private_protocol()
     kwargs = dict(depth_px=args.depth, rgb_px=args.rgb, hfov_deg=args.hfov, height_m=args.height)
     try:
         if args.backend:

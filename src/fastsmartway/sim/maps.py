@@ -72,6 +72,10 @@ class _Overlay(Protocol):
     def reference_path(self) -> tuple[Vec3, ...]: ...
 
 
+MAX_CANVAS_PX = 4096
+"""The longest side of a drawn map's world area, in pixels (the scale shrinks to fit)."""
+
+
 class _Canvas:
     """A white map of the world rectangle ``bounds`` with a margin, a title band above and a
     legend band below; ``px`` places a world point."""
@@ -82,13 +86,15 @@ class _Canvas:
         from PIL import Image, ImageDraw
 
         self.x0, self.y0, self.x1, self.y1 = bounds
-        self.ppm, self.margin, self.band = pixels_per_m, 0.5, 28
+        self.margin, self.band = 0.5, 28
+        extent = max(self.x1 - self.x0, self.y1 - self.y0) + 2 * self.margin
+        self.ppm = min(pixels_per_m, MAX_CANVAS_PX / extent)  # a far point makes it coarser
         self.small, self.big = font(11), font(14)
-        self.width = int((self.x1 - self.x0 + 2 * self.margin) * pixels_per_m)
+        self.width = max(1, int((self.x1 - self.x0 + 2 * self.margin) * self.ppm))
         self.legend = _legend_layout(legend, self.width, self.small)
         rows = 1 + max((row for _, row, _ in self.legend), default=-1)
         self.legend_h = 6 + rows * LEGEND_ROW if rows else 0
-        self.height = int((self.y1 - self.y0 + 2 * self.margin) * pixels_per_m) + self.band
+        self.height = max(1, int((self.y1 - self.y0 + 2 * self.margin) * self.ppm)) + self.band
         self.height += self.legend_h
         self.image = Image.new("RGB", (self.width, self.height), background)
         self.draw = ImageDraw.Draw(self.image)
@@ -218,7 +224,7 @@ def _paste_view(canvas: _Canvas, view: TopDownView) -> None:
     canvas.image.paste(tile.resize((w, h), Image.Resampling.NEAREST), (round(x), round(y)))
 
 
-def _draw_episode(draw: Any, px: Any, episode: _Overlay, pixels_per_m: int) -> None:
+def _draw_episode(draw: Any, px: Any, episode: _Overlay, pixels_per_m: float) -> None:
     reference = [px(*habitat_to_world(p)[:2]) for p in episode.reference_path]
     if len(reference) > 1:
         draw.line(reference, fill=(40, 170, 60), width=4)
@@ -278,7 +284,7 @@ def _legend(draw: Any, width: int, top: int, height: int, face: Any, placed: Seq
         draw.text((x + 22, y - 7), text, font=face, fill=(30, 30, 30))
 
 
-def _scale_bar(draw: Any, width: int, pixels_per_m: int, face: Any) -> None:
+def _scale_bar(draw: Any, width: int, pixels_per_m: float, face: Any) -> None:
     """A 1 m (2 m on a wide map) bar at the right of the title band."""
     metres = 1.0 if width < 12 * pixels_per_m else 2.0
     bar, right, y = metres * pixels_per_m, width - 10, 16
