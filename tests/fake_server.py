@@ -220,3 +220,43 @@ def sse_events(text, *, pieces=8, usage=(100, 20, 120), cached=0, model="fake-mo
     if done:
         events.append("[DONE]")
     return events
+
+
+class TokenLimited:
+    """A provider's tokens-per-minute limit in front of ``inner`` (a responder): a bucket of
+    ``burst`` tokens refilled at ``tpm / 60`` a second; each request is charged ``cost`` tokens
+    when it arrives (as OpenAI counts a request's tokens against the limit). Over the limit: a
+    429 with ``Retry-After`` (whole seconds, rounded up) and the ``x-ratelimit-*`` headers;
+    within it, the inner reply with those headers. Counts what it served and refused."""
+
+    def __init__(self, inner, tpm, cost, burst=None, clock=time.monotonic):
+        self.inner, self.tpm, self.cost = inner, float(tpm), float(cost)
+        self.burst = float(tpm if burst is None else burst)
+        self.level, self.clock = self.burst, clock
+        self.at = clock()
+        self.served = self.refused = 0
+        self.first = self.last = None
+
+    def _headers(self):
+        rate = self.tpm / 60.0
+        return {
+            "x-ratelimit-limit-tokens": str(int(self.tpm)),
+            "x-ratelimit-remaining-tokens": str(max(0, int(self.level))),
+            "x-ratelimit-reset-tokens": f"{max(0.0, (self.burst - self.level) / rate):.3f}s",
+        }
+
+    def __call__(self, body):
+        now = self.clock()
+        self.level = min(self.burst, self.level + (now - self.at) * self.tpm / 60.0)
+        self.at = now
+        self.first = now if self.first is None else self.first
+        if self.level < self.cost:
+            self.refused += 1
+            wait = (self.cost - self.level) * 60.0 / self.tpm
+            headers = {**self._headers(), "retry-after": str(max(1, int(-(-wait // 1))))}
+            return ("json", 429, {"error": {"message": "Rate limit reached for tokens"}}, headers)
+        self.level -= self.cost
+        self.served += 1
+        self.last = now
+        kind, status, payload, headers = self.inner(body)
+        return (kind, status, payload, {**headers, **self._headers()})

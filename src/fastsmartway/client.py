@@ -10,6 +10,7 @@ server's body that reaches an exception is redacted.
 from __future__ import annotations
 
 import base64
+import functools
 import logging
 import os
 import random
@@ -34,6 +35,7 @@ from .errors import (
     ServerError,
 )
 from .protocols import Completion, Usage
+from .ratelimit import RateLimiter
 from .sse import DeadlinePassedError, SSEStream, deadline_errors, read_body
 from .wire import Detail, Redactor, RequestSettings, ResponseFormat
 
@@ -388,9 +390,23 @@ class OpenAIChat:
                 pass
             return reply.completion
         body = self.request_body(prompt, response_schema)
-        return self._with_retries(lambda: self._post(body))
+        tokens = wire.request_tokens(body, self.settings)
+        return self._with_retries(lambda: self._post(body, tokens), tokens)
 
-    def _with_retries(self, send: Callable[[], tuple[httpx.Response, str, _T | None]]) -> _T:
+    # -- the rate limiter ----------------------------------------------------------------
+
+    rate_limiter: RateLimiter | None = None
+    """The shared limiter asked before every request (an evaluation attaches its own with
+    :meth:`use_rate_limiter`); None: only this client's own Retry-After waits."""
+
+    def use_rate_limiter(self, limiter: RateLimiter | None) -> None:
+        """Ask ``limiter`` before every request and tell it what each response says of the
+        budget; a 429's wait is then the limiter's, shared by every client that uses it."""
+        self.rate_limiter = limiter
+
+    def _with_retries(
+        self, send: Callable[[], tuple[httpx.Response, str, _T | None]], tokens: int = 0
+    ) -> _T:
         """Call ``send`` (one request) until it succeeds, retrying what the policy retries.
 
         ``send`` returns the response, the body's text (what an error status is judged by) and
@@ -398,7 +414,10 @@ class OpenAIChat:
         """
         attempts = self.retry.max_retries + 1
         last: MLLMError | None = None
+        limiter = self.rate_limiter
         for attempt in range(1, attempts + 1):
+            if limiter is not None:
+                limiter.acquire(tokens)
             with self._lock:
                 self._requests += 1
             try:
@@ -422,6 +441,8 @@ class OpenAIChat:
                 wait = self.retry.backoff(attempt, self._rng)
             else:
                 status = response.status_code
+                if limiter is not None:
+                    limiter.observe(status, response.headers)
                 if status < 400 and value is not None:
                     return value
                 error = wire.status_error(
@@ -431,7 +452,9 @@ class OpenAIChat:
                     raise error
                 last = error
                 asked = wire.retry_after(response.headers.get("retry-after"), time.time())
-                if asked is not None:
+                if limiter is not None:
+                    wait = 0.0  # the limiter holds every client until the server's wait ends
+                elif asked is not None:
                     wait = min(asked, self.retry.max_retry_after_s)
                 else:
                     wait = self.retry.backoff(attempt, self._rng)
@@ -445,7 +468,9 @@ class OpenAIChat:
     def _params(self) -> dict[str, str] | None:
         return wire.query_params(self.azure, self.api_version)
 
-    def _post(self, body: dict[str, Any]) -> tuple[httpx.Response, str, Completion | None]:
+    def _post(
+        self, body: dict[str, Any], tokens: int = 0
+    ) -> tuple[httpx.Response, str, Completion | None]:
         """POST ``body`` and read the whole response within ``timeout_s`` and
         ``max_response_bytes``: the response, its text, and the completion when it succeeded."""
         until = time.monotonic() + self.timeout_s
@@ -456,12 +481,17 @@ class OpenAIChat:
             raw = read_body(response, until, self.max_response_bytes, self.url)
         if response.status_code >= 400:
             return response, raw, None
-        return response, raw, self._finished(wire.completion_of(raw, self.settings, self._redactor))
+        completion = wire.completion_of(raw, self.settings, self._redactor)
+        return response, raw, self._finished(completion, tokens)
 
     # -- responses -----------------------------------------------------------------------
 
-    def _finished(self, completion: Completion) -> Completion:
-        """Count a finished reply's usage; the reply itself."""
+    def _finished(self, completion: Completion, tokens: int = 0) -> Completion:
+        """Count a finished reply's usage (and settle the limiter's estimate of ``tokens``);
+        the reply itself."""
+        if self.rate_limiter is not None and tokens:
+            used = None if completion.usage is None else completion.usage.total_tokens
+            self.rate_limiter.settle(tokens, used)
         with self._lock:
             self._completions += 1
             if completion.usage is not None:
@@ -535,9 +565,12 @@ class OpenAIChat:
                 :meth:`complete`, before any delta.
         """
         body = wire.request_body(prompt, self.settings, response_schema, stream=True)
-        return self._with_retries(lambda: self._open_stream(body))
+        tokens = wire.request_tokens(body, self.settings)
+        return self._with_retries(lambda: self._open_stream(body, tokens), tokens)
 
-    def _open_stream(self, body: dict[str, Any]) -> tuple[httpx.Response, str, SSEStream | None]:
+    def _open_stream(
+        self, body: dict[str, Any], tokens: int = 0
+    ) -> tuple[httpx.Response, str, SSEStream | None]:
         until = time.monotonic() + self.timeout_s
         manager = self._http.stream(
             "POST", self.url, json=body, headers=self._headers(), params=self._params,
@@ -554,6 +587,6 @@ class OpenAIChat:
         limits = (self.timeout_s, self.max_response_bytes)
         stream = SSEStream(
             manager, response, until, self.settings, self._redactor, self.url, limits,
-            self._finished,
+            functools.partial(self._finished, tokens=tokens),
         )  # fmt: skip
         return response, "", stream

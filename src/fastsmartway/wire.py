@@ -48,6 +48,7 @@ __all__ = [
     "query_params",
     "request_body",
     "request_headers",
+    "request_tokens",
     "retry_after",
     "status_error",
     "stream_completion",
@@ -156,6 +157,26 @@ def messages(prompt: Prompt, settings: RequestSettings) -> list[dict[str, Any]]:
                 )
         out.append({"role": "user", "content": content})
     return out
+
+
+def request_tokens(body: Mapping[str, Any], settings: RequestSettings) -> int:
+    """About how many tokens a provider's rate limiter counts for ``body`` when it arrives: the
+    prompt (a token per 4 characters of text, 85 per image at ``detail="low"``, 765 at a higher
+    detail: a 512 x 1024 image) plus ``max_tokens``, as OpenAI counts requests against a
+    tokens-per-minute limit. The reply's usage settles it (``ratelimit.RateLimiter.settle``)."""
+    chars, images = 0, 0
+    for message in body.get("messages", []):
+        content = message.get("content")
+        parts = [content] if isinstance(content, str) else content or []
+        for part in parts:
+            if isinstance(part, str):
+                chars += len(part)
+            elif isinstance(part, dict) and part.get("type") == "image_url":
+                images += 1
+            elif isinstance(part, dict):
+                chars += len(str(part.get("text", "")))
+    per_image = 85 if settings.detail == "low" else 765
+    return chars // 4 + images * per_image + 3 * len(body.get("messages", [])) + settings.max_tokens
 
 
 def request_body(

@@ -77,6 +77,9 @@ def eval_parser(commands: Any) -> None:
     ev.add_argument(
         "--max-cost-usd", type=float, help="stop launching episodes once this much was spent"
     )
+    ev.add_argument("--tpm", type=int, help="tokens per minute every worker together stays "
+                    "under (the server's rate-limit headers are followed either way)")  # fmt: skip
+    ev.add_argument("--rpm", type=int, help="requests per minute every worker together stays under")
     ev.add_argument(
         "--fresh",
         action="store_true",
@@ -362,7 +365,7 @@ def run_arm(args: argparse.Namespace, config: Any, out: Path, max_cost_usd: floa
         results_path=out / "results.jsonl", progress=not args.no_progress, settings=settings,
         fresh=args.fresh, protocol=args.protocol, dtw=args.dtw, max_cost_usd=max_cost_usd,
         prices=prices, trace_dir=None if args.no_traces else out / "traces",
-        errors_as_failures=args.count_errors_as_failures,
+        errors_as_failures=args.count_errors_as_failures, tpm=args.tpm, rpm=args.rpm,
     )  # fmt: skip
     if hasattr(make_environment, "close"):
         make_environment.close()  # a habitat bridge's process ends here

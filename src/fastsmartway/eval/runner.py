@@ -28,6 +28,7 @@ from ..episode import Episode
 from ..errors import CapReachedError, InvalidInputError
 from ..navigator import Navigator
 from ..protocols import DensePath, Environment, TopDownViewer, Usage, Vec3
+from ..ratelimit import RateLimiter
 from ..records import EpisodeResult, StepRecord, sum_usage
 from ..topdown import EpisodeMap, write_episode_map
 from . import metrics
@@ -184,6 +185,16 @@ class EpisodeWalk:
         return navigator.result()
 
 
+def attach_limiter(navigator: Navigator, limiter: RateLimiter) -> None:
+    """Give ``limiter`` to the navigator's model clients: its MLLM and its tagger's, each where
+    it (or the MLLM it wraps) has ``use_rate_limiter``."""
+    for holder in (navigator.mllm, navigator.tagger):
+        for client in (holder, getattr(holder, "mllm", None), getattr(holder, "inner", None)):
+            use = getattr(client, "use_rate_limiter", None)
+            if callable(use):
+                use(limiter)
+
+
 def unknown_calls(record: StepRecord) -> int:
     """The billed model calls of a step whose tokens are unknown: every decision call when the
     step has no usage (its replies, re-asks included, or the one call a failure ended), and the
@@ -270,6 +281,7 @@ def run_episode(
     prices: Mapping[str, Price] | None = None,
     budget: Budget | None = None,
     trace_dir: str | None = None,
+    limiter: RateLimiter | None = None,
     **rule: Any,
 ) -> EpisodeRow:
     """Run one episode and measure it.
@@ -287,6 +299,8 @@ def run_episode(
             ``require_stop``, ``inclusive``, ``dtw``, ``protocol``).
         budget: the evaluation's spending cap, asked before each model call.
         trace_dir: write the navigator's trace of this run into this folder (the row names it).
+        limiter: the evaluation's shared rate limiter, attached to every model client of the
+            navigator (its MLLM's and its tagger's) that takes one (``use_rate_limiter``).
     """
     scoring = Scoring.make(**rule) if scoring is None else scoring
     base: dict[str, Any] = {"episode_id": str(episode.episode_id), "run": run,
@@ -300,6 +314,8 @@ def run_episode(
         env.reset(episode)
         walk = EpisodeWalk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
         base["motion_profile"] = walk.navigator.config.motion_profile
+        if limiter is not None:
+            attach_limiter(walk.navigator, limiter)
         result = walk.run(episode, trace)
         if trace is not None and trace.is_file():
             _write_map(trace, episode, env, walk)
@@ -462,6 +478,8 @@ def evaluate(
     max_cost_usd: float | None = None,
     trace_dir: str | os.PathLike[str] | None = None,
     errors_as_failures: bool = False,
+    tpm: int | None = None,
+    rpm: int | None = None,
     **rule: Any,
 ) -> Report:
     """Run ``episodes`` (``runs`` times each) and report their metrics.
@@ -486,6 +504,9 @@ def evaluate(
             model call (``docs/evaluation.md``, "A cap that holds").
         trace_dir: one navigator trace per episode run goes here (each row names its trace).
         errors_as_failures: the headline counts error rows as failures (the report has both).
+        tpm, rpm: tokens and requests per minute every worker together stays under; the
+            evaluation's one :class:`~fastsmartway.ratelimit.RateLimiter` also follows the
+            server's ``Retry-After`` and ``x-ratelimit-*`` headers without them.
         progress: show a tqdm progress bar with the running SR.
 
     An episode the infrastructure ended (``eval.outcomes``), or whose worker process died, is
@@ -509,20 +530,24 @@ def evaluate(
     record = _Recorder(
         rows, results, _progress(len(jobs) + len(rows), len(rows)) if progress else None
     )
-    job = functools.partial(
-        run_episode, make_environment=make_environment, make_navigator=make_navigator,
-        scoring=scoring, prices=prices, trace_dir=None if trace_dir is None else os.fspath(trace_dir),
-    )  # fmt: skip
     known = [r for r in old if r.key in plan.order]
     budget: Budget | None = None
+    limiter: RateLimiter | None = None
     try:
         budget = _budget(max_cost_usd, old, pool, results)
+        limiter = RateLimiter(tpm, rpm, state=state_for(pool, {}))
+        job = functools.partial(
+            run_episode, make_environment=make_environment, make_navigator=make_navigator,
+            scoring=scoring, prices=prices, limiter=limiter,
+            trace_dir=None if trace_dir is None else os.fspath(trace_dir),
+        )  # fmt: skip
         check_picklable(pool, make_environment=make_environment, make_navigator=make_navigator)
         stopped = run_jobs(jobs, job, pool, record, budget, scoring.distance, workers, known)
     finally:
         record.close()
-        if budget is not None:
-            budget.close()
+        for shared in (budget, limiter):
+            if shared is not None:
+                shared.close()
         if own:
             pool.shutdown(wait=True)
     counts = {"resumed": len(plan.resumed(old)), "retried": len(retried)}
