@@ -51,7 +51,7 @@ def test_a_tokens_per_minute_budget_paces_requests():
     """3,600 tokens a minute (60 a second, a bucket of 10 seconds' worth: 600): two requests of
     300 go at once, the third waits 5 s of refill; a reply that used less than its estimate
     gives the rest back; one over the bucket waits for a full bucket."""
-    rate, clock = limiter(tpm=3600)
+    rate, _clock = limiter(tpm=3600)
     assert rate.acquire(300) == 0.0
     assert rate.acquire(300) == 0.0
     assert rate.acquire(300) == pytest.approx(5.0)
@@ -61,13 +61,13 @@ def test_a_tokens_per_minute_budget_paces_requests():
 
 
 def test_a_requests_per_minute_budget_paces_requests():
-    rate, clock = limiter(rpm=12)  # a bucket of 2 requests, one more every 5 s
+    rate, _clock = limiter(rpm=12)  # a bucket of 2 requests, one more every 5 s
     assert rate.acquire(1) == rate.acquire(1) == 0.0
     assert rate.acquire(1) == pytest.approx(5.0)
 
 
 def test_retry_after_pauses_every_client_not_only_the_one_that_got_it():
-    rate, clock = limiter()
+    rate, _clock = limiter()
     rate.observe(429, {"retry-after": "5"})
     assert rate.acquire(10) == pytest.approx(5.0)  # any caller waits, not only the 429's
     assert rate.acquire(10) == 0.0
@@ -78,7 +78,7 @@ def test_retry_after_pauses_every_client_not_only_the_one_that_got_it():
 
 
 def test_spent_budgets_in_the_headers_pause_until_they_refill():
-    rate, clock = limiter()
+    rate, _clock = limiter()
     rate.observe(200, {"x-ratelimit-remaining-requests": "0", "x-ratelimit-reset-requests": "2s"})
     assert rate.acquire(10) == pytest.approx(2.0)
     # the server's limit a minute and what remains: a bucket learned from the headers
