@@ -76,37 +76,44 @@ def test_a_call_abandoned_at_the_decision_deadline_counts_at_its_ceiling(tmp_pat
 # -- row 2: kill -9, then the same command -------------------------------------------------
 
 
-def _eval_command(url, out, cap):
+def _eval_command(url, out, cap, workers=1):
     return [
         sys.executable, "-m", "fastsmartway.cli", "eval", "--mllm", "openai", "--model", "m",
         "--base-url", url, "--price-in", "1000", "--price-out", "0", "--max-cost-usd", str(cap),
-        "--workers", "1", "--episodes", "8", "--max-steps", "3", "--no-preflight",
+        "--workers", str(workers), "--episodes", "8", "--max-steps", "3", "--no-preflight",
         "--no-progress", "--tagger", "auto", "--out", str(out),
     ]  # fmt: skip
 
 
-def test_a_killed_invocations_spend_counts_on_resume(tmp_path):
-    """Cap $17, 1 worker, $1 a step: kill -9 in the middle of an episode, then the same
-    command. Across both invocations the server bills at most $18 (cap + one step); before, the
-    killed attempt's spend was in its trace only and $23 were billed."""
-    out = tmp_path / "ev"
+def killed_then_resumed(folder, workers=1, cap=17, kill_after=8):
+    """Billed calls of ``eval`` killed (kill -9) once the server billed ``kill_after`` calls,
+    then run again with the same command: (billed at the kill, billed in all)."""
+    out = folder / "ev"
     env = {**os.environ, "OPENAI_API_KEY": "sk-test", "FASTSMARTWAY_MAX_RETRIES": "0"}
     with FakeServer() as server:
         server.responder = charging = Charging()
-        child = subprocess.Popen(_eval_command(server.url, out, 17), env=env,
+        child = subprocess.Popen(_eval_command(server.url, out, cap, workers), env=env,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
         deadline = time.monotonic() + 120
-        while charging.billed < 8 and time.monotonic() < deadline:  # mid-episode 3 (3 a run)
+        while charging.billed < kill_after and time.monotonic() < deadline:
             time.sleep(0.01)
         child.send_signal(signal.SIGKILL)
         child.wait(timeout=30)
         killed_at = charging.billed
-        assert killed_at >= 8
-        again = subprocess.run(_eval_command(server.url, out, 17), env=env, capture_output=True,
-                               text=True, timeout=300)  # fmt: skip
-        assert again.returncode in (0, 1), again.stderr
-    assert charging.billed <= 18, (killed_at, charging.billed)
-    assert charging.billed > killed_at  # the resumed run did go on
+        again = subprocess.run(_eval_command(server.url, out, cap, workers), env=env,
+                               capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert again.returncode in (0, 1, 3), again.stderr  # 3: every run left was capped
+    return killed_at, charging.billed
+
+
+def test_a_killed_invocations_spend_counts_on_resume(tmp_path):
+    """Cap $17, 1 worker, $1 a step: kill -9 in the middle of an episode (after 8 calls of 3
+    an episode), then the same command. Across both invocations the server bills at most $18
+    (cap + one step); before, the killed attempt's spend was in its trace only: $23."""
+    killed_at, billed = killed_then_resumed(tmp_path)
+    assert killed_at >= 8
+    assert billed <= 18, (killed_at, billed)
+    assert billed > killed_at  # the resumed run did go on
 
 
 def test_a_damaged_ledger_is_a_typed_error_naming_it(tmp_path):
@@ -254,7 +261,8 @@ def test_the_safe_profile_warning_comes_from_the_navigators(caplog, profile, set
 
 
 def test_the_ledger_is_written_as_steps_happen(tmp_path):
-    """Each step's dollars are on disk before the episode ends (what a killed run leaves)."""
+    """Each call's reservation is on disk before the call, and each step's dollars before the
+    next (what a killed run leaves)."""
     seen = []
     with FakeServer() as server:
         charging = Charging()
@@ -266,4 +274,4 @@ def test_the_ledger_is_written_as_steps_happen(tmp_path):
 
         server.responder = responder
         run(server.url, tmp_path, n=1, workers=1)
-    assert seen == [0, 1, 2]
+    assert seen == [1, 3, 5]  # before each call its reservation, then each step's dollars

@@ -269,6 +269,10 @@ def _number(meta: dict[str, Any], key: str, low: float, high: float) -> float:
 
 
 def _checked_map(arrays: dict[str, Any]) -> EpisodeMap:
+    meta = json.loads(str(arrays["meta"])) if "meta" in arrays else None
+    if not isinstance(meta, dict) or meta.get("format") != MAP_FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise ValueError(f"meta: expected a JSON object of format {MAP_FORMAT}, got {got!r}")
     for key in ("start", "goal", "reference", "path"):
         if key not in arrays:
             raise ValueError(f"no {key!r} member")
@@ -277,10 +281,6 @@ def _checked_map(arrays: dict[str, Any]) -> EpisodeMap:
             raise ValueError(f"{key}: {len(points)} points, over {MAX_POINTS}")
         if not np.all(np.abs(points.astype(np.float64)) <= MAX_COORDINATE_M):
             raise ValueError(f"{key}: expected finite coordinates within {MAX_COORDINATE_M:g} m")
-    meta = json.loads(str(arrays["meta"])) if "meta" in arrays else None
-    if not isinstance(meta, dict) or meta.get("format") != MAP_FORMAT:
-        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise ValueError(f"meta: expected a JSON object of format {MAP_FORMAT}, got {got!r}")
     view = None
     if "navigable" in arrays:
         grid = arrays["navigable"]

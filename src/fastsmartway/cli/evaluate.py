@@ -77,9 +77,7 @@ def eval_parser(commands: Any) -> None:
     ev.add_argument(
         "--max-cost-usd", type=float, help="stop launching episodes once this much was spent"
     )
-    ev.add_argument("--tpm", type=int, help="tokens per minute every worker together stays "
-                    "under (the server's rate-limit headers are followed either way)")  # fmt: skip
-    ev.add_argument("--rpm", type=int, help="requests per minute every worker together stays under")
+    _rate_flags(ev)
     ev.add_argument(
         "--fresh",
         action="store_true",
@@ -154,6 +152,12 @@ def _eval_trust_flags(ev: argparse.ArgumentParser) -> None:
         "--replay", metavar="DIR",
         help="run the eval in DIR again from its traces' replies and compare the rows",
     )  # fmt: skip
+
+
+def _rate_flags(ev: argparse.ArgumentParser) -> None:
+    ev.add_argument("--tpm", type=int, help="tokens per minute every worker together stays "
+                    "under (the server's rate-limit headers are followed either way)")  # fmt: skip
+    ev.add_argument("--rpm", type=int, help="requests per minute every worker together stays under")
 
 
 def _prices(args: argparse.Namespace, model: str | None) -> Any:

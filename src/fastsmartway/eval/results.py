@@ -278,6 +278,9 @@ class ResultsFile:
         )
         os.replace(tmp, self.path)
 
+    created = False
+    """Whether :meth:`open` started this file (new, or ``fresh``) rather than resuming it."""
+
     def open(self, settings: dict[str, Any], *, fresh: bool = False) -> list[EpisodeRow]:
         """Start appending: a new file records ``settings``; an existing one must have been
         written with the same settings (its episode list aside). Returns its rows.
@@ -316,6 +319,7 @@ class ResultsFile:
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.path.write_text(_header(settings), encoding="utf-8")
+            self.created = True
         self._handle = self.path.open("a", encoding="utf-8")
         return rows
 

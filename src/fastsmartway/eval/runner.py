@@ -11,13 +11,14 @@ schedules the runs (:mod:`~fastsmartway.eval.schedule`) and returns a
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import functools
 import json
 import logging
 import math
 import os
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -125,8 +126,11 @@ class EpisodeWalk:
         key: str,
         budget: Budget | None,
         prices: Mapping[str, Price] | None,
+        limiter: RateLimiter | None = None,
     ) -> None:
         self.env, self.navigator, self.key = env, navigator, key
+        if limiter is not None:  # every model client of the navigator asks the shared limiter
+            attach_limiter(navigator, limiter)
         self.budget, self.prices = budget, prices
         self.positions: list[Vec3] = []
         self.endpoints: list[Vec3] = []  # where each step ended (the dense path replaces
@@ -297,10 +301,8 @@ def run_episode(
         scoring: the success rule, DTW mode and distance; or give them as
             :meth:`Scoring.make`'s keywords (``distance``, ``success_distance``,
             ``require_stop``, ``inclusive``, ``dtw``, ``protocol``).
-        budget: the evaluation's spending cap, asked before each model call.
+        budget, limiter: the evaluation's spending cap and rate limiter (its workers share them).
         trace_dir: write the navigator's trace of this run into this folder (the row names it).
-        limiter: the evaluation's shared rate limiter, attached to every model client of the
-            navigator (its MLLM's and its tagger's) that takes one (``use_rate_limiter``).
     """
     scoring = Scoring.make(**rule) if scoring is None else scoring
     base: dict[str, Any] = {"episode_id": str(episode.episode_id), "run": run,
@@ -312,10 +314,9 @@ def run_episode(
     try:
         env = make_environment()
         env.reset(episode)
-        walk = EpisodeWalk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices)
+        walk = EpisodeWalk(env, make_navigator(env), f"{episode.episode_id}#{run}", budget, prices,
+                           limiter)  # fmt: skip
         base["motion_profile"] = walk.navigator.config.motion_profile
-        if limiter is not None:
-            attach_limiter(walk.navigator, limiter)
         result = walk.run(episode, trace)
         if trace is not None and trace.is_file():
             _write_map(trace, episode, env, walk)
@@ -352,7 +353,7 @@ def _budget(
     spent = rows_spent
     if results is not None:
         ledger = results.path.with_name(results.path.name + ".spend")
-        if not old and ledger.exists():
+        if results.created and ledger.exists():
             ledger.unlink()  # a new results file: an old ledger beside it is not its spend
         if ledger.exists():
             spent, dearest = read_ledger(ledger)
@@ -362,6 +363,29 @@ def _budget(
                               encoding="utf-8")  # fmt: skip
     state = state_for(pool, {}) if max_cost_usd is not None or ledger is not None else None
     return Budget(max_cost_usd, spent, step_usd=step, state=state, ledger=ledger)
+
+
+@contextlib.contextmanager
+def _shared(
+    max_cost_usd: float | None,
+    old: list[EpisodeRow],
+    pool: concurrent.futures.Executor,
+    results: ResultsFile | None,
+    tpm: int | None,
+    rpm: int | None,
+) -> Iterator[tuple[Budget, RateLimiter]]:
+    """What every worker of the evaluation shares, the cap's budget and the rate limiter, in
+    the state ``pool``'s workers reach (``coordination.state_for``); closed on every exit."""
+    made: list[Budget | RateLimiter] = []
+    try:
+        budget = _budget(max_cost_usd, old, pool, results)
+        made.append(budget)
+        limiter = RateLimiter(tpm, rpm, state=state_for(pool, {}))
+        made.append(limiter)
+        yield budget, limiter
+    finally:
+        for shared in made:
+            shared.close()
 
 
 def _checked(
@@ -450,6 +474,15 @@ class _Plan:
         order = {(str(e.episode_id), r): i for i, (e, r) in enumerate(planned)}
         return cls(recorded, order, planned)
 
+    def todo(
+        self, old: list[EpisodeRow]
+    ) -> tuple[dict[tuple[str, int], EpisodeRow], list[tuple[Episode, int]], set[tuple[str, int]]]:
+        """The rows resumed from ``old``, the runs left to do, and those retried after an error."""
+        rows = self.resumed(old)
+        jobs = [(e, r) for e, r in self.runs if (str(e.episode_id), r) not in rows]
+        retried = {r.key for r in old if r.error is not None and r.key in self.order} - set(rows)
+        return rows, jobs, retried
+
     def resumed(self, old: list[EpisodeRow]) -> dict[tuple[str, int], EpisodeRow]:
         """The rows of a results file that count as done for this plan."""
         return {r.key: r for r in old if r.error is None and r.key in self.order}
@@ -490,7 +523,7 @@ def evaluate(
             worker; ``make_navigator`` its :class:`Navigator` (picklable for a process pool).
         executor: any ``concurrent.futures.Executor`` (Dask's ``Client.get_executor()``, a
             ``ProcessPoolExecutor``, ...); a thread pool of ``workers`` threads when None.
-        runs: repeated runs of every episode (the paper: four).
+        runs: repeated runs of every episode (the paper: four); ``progress``: a tqdm bar.
         results_path: a JSONL file that receives each row as it finishes, after a line
             recording the settings; when it exists and its settings equal this run's, rows
             without an error are kept and their runs skipped (resume).
@@ -504,13 +537,11 @@ def evaluate(
             model call (``docs/evaluation.md``, "A cap that holds").
         trace_dir: one navigator trace per episode run goes here (each row names its trace).
         errors_as_failures: the headline counts error rows as failures (the report has both).
-        tpm, rpm: tokens and requests per minute every worker together stays under; the
-            evaluation's one :class:`~fastsmartway.ratelimit.RateLimiter` also follows the
-            server's ``Retry-After`` and ``x-ratelimit-*`` headers without them.
-        progress: show a tqdm progress bar with the running SR.
+        tpm, rpm: tokens and requests per minute all workers stay under (the one shared
+            :class:`~fastsmartway.ratelimit.RateLimiter` follows the rate-limit headers too).
 
-    An episode the infrastructure ended (``eval.outcomes``), or whose worker process died, is
-    an error row: never scored, run again on resume.
+    An episode the infrastructure ended (``eval.outcomes``) or whose worker died is an error
+    row: never scored, run again on resume.
 
     Raises:
         InvalidInputError: bad arguments (no episodes, runs < 1, an unknown rule, a factory a
@@ -522,33 +553,24 @@ def evaluate(
     plan = _Plan.make(todo, runs, scoring, settings)
     results = None if results_path is None else ResultsFile(results_path)
     old = [] if results is None else results.open(plan.settings, fresh=fresh)
-    rows = plan.resumed(old)
-    jobs = [(e, r) for e, r in plan.runs if (str(e.episode_id), r) not in rows]
-    retried = {r.key for r in old if r.error is not None and r.key in plan.order} - set(rows)
-    own = executor is None
+    rows, jobs, retried = plan.todo(old)
     pool = executor or concurrent.futures.ThreadPoolExecutor(max_workers=workers)
     record = _Recorder(
         rows, results, _progress(len(jobs) + len(rows), len(rows)) if progress else None
     )
-    known = [r for r in old if r.key in plan.order]
-    budget: Budget | None = None
-    limiter: RateLimiter | None = None
     try:
-        budget = _budget(max_cost_usd, old, pool, results)
-        limiter = RateLimiter(tpm, rpm, state=state_for(pool, {}))
-        job = functools.partial(
-            run_episode, make_environment=make_environment, make_navigator=make_navigator,
-            scoring=scoring, prices=prices, limiter=limiter,
-            trace_dir=None if trace_dir is None else os.fspath(trace_dir),
-        )  # fmt: skip
-        check_picklable(pool, make_environment=make_environment, make_navigator=make_navigator)
-        stopped = run_jobs(jobs, job, pool, record, budget, scoring.distance, workers, known)
+        with _shared(max_cost_usd, old, pool, results, tpm, rpm) as (budget, limiter):
+            job = functools.partial(
+                run_episode, make_environment=make_environment, make_navigator=make_navigator,
+                scoring=scoring, prices=prices, limiter=limiter,
+                trace_dir=None if trace_dir is None else os.fspath(trace_dir),
+            )  # fmt: skip
+            check_picklable(pool, make_environment=make_environment, make_navigator=make_navigator)
+            known = [r for r in old if r.key in plan.order]
+            stopped = run_jobs(jobs, job, pool, record, budget, scoring.distance, workers, known)
     finally:
         record.close()
-        for shared in (budget, limiter):
-            if shared is not None:
-                shared.close()
-        if own:
+        if executor is None:
             pool.shutdown(wait=True)
     counts = {"resumed": len(plan.resumed(old)), "retried": len(retried)}
     return plan.report(rows, scoring, stopped, errors_as_failures=errors_as_failures, **counts)

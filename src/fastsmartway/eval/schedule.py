@@ -81,13 +81,15 @@ class Budget:
         dearest step seen so far, when not given). A call allowed is reserved at once, so
         workers checking at the same moment cannot all pass on the same dollars."""
         if self.max_usd is None:
+            self._write({"key": key, "pending": 0.0})  # no cap: a resumed one still counts it
             return True
         with self._state.held() as live:
             estimate = live["step_max"] if next_call_usd is None else next_call_usd
             if _spent(live) + estimate > self.max_usd:
                 return False
             live[f"pending:{key}"] = estimate
-            return True
+        self._write({"key": key, "pending": estimate})  # before the call: a kill leaves it
+        return True
 
     def spend(self, key: str, usd: float) -> None:
         """Run ``key`` spent ``usd`` on one step (its reservation, if any, is released); the
@@ -99,9 +101,12 @@ class Budget:
             live["step_max"] = max(live["step_max"], usd)
 
     def _record(self, key: str, usd: float) -> None:
-        if self.ledger is not None and usd > 0:
+        self._write({"key": key, "usd": usd})
+
+    def _write(self, line: dict[str, Any]) -> None:
+        if self.ledger is not None:
             with open(self.ledger, "a", encoding="utf-8") as file:  # one short line: appended
-                file.write(json.dumps({"key": key, "usd": usd}) + "\n")  # whole (O_APPEND)
+                file.write(json.dumps(line) + "\n")  # whole (O_APPEND)
 
     def finish(self, key: str, row: EpisodeRow) -> None:
         """Run ``key`` ended: it counts as the larger of its row's cost and what it reported
@@ -112,6 +117,7 @@ class Budget:
             live["done"] = live["done"] + max(counted, row.cost_usd or 0.0)
         if (row.cost_usd or 0.0) > counted:
             self._record(key, (row.cost_usd or 0.0) - counted)
+        self._write({"key": key, "closed": True})  # a call reserved and never spent is done
         if self.max_usd is not None and row.cost_usd is None and row.total_tokens:
             self.unpriced = row.model or "(no model name)"
 
@@ -144,30 +150,47 @@ def _spent(live: dict[str, Any]) -> float:
 
 
 def read_ledger(path: str | os.PathLike[str]) -> tuple[float, float]:
-    """The total and the dearest line of a spend ledger (:class:`Budget`), read as an untrusted
+    """The total and the dearest step of a spend ledger (:class:`Budget`), read as an untrusted
     file: at most ``MAX_LEDGER_BYTES``; a last line cut off by a kill is left out.
 
+    A ledger has three kinds of line, each with the run's ``key``: ``pending`` (a call reserved,
+    written before it is made), ``usd`` (a step's dollars, which settles the run's reservation)
+    and ``closed`` (the run ended). A reservation neither settled nor closed is a call a killed
+    invocation had in flight: it counts at the dearest step (or its own estimate, when more).
+
     Raises:
-        DatasetError: too large, or a complete line that is not ``{"key", "usd" >= 0}``.
+        DatasetError: too large, or a complete line that is none of those.
     """
     name = os.fspath(path)
     with open(name, "rb") as file:
         data = file.read(MAX_LEDGER_BYTES + 1)
     if len(data) > MAX_LEDGER_BYTES:
         raise DatasetError(f"{name}: over {MAX_LEDGER_BYTES} bytes; not a spend ledger")
-    lines = data.split(b"\n")
     total, dearest = 0.0, 0.0
-    for number, line in enumerate(lines[:-1], start=1):  # the last piece never got its newline
+    open_calls: dict[str, float] = {}
+    for number, line in enumerate(data.split(b"\n")[:-1], start=1):  # the last piece: no newline
         try:
             entry = json.loads(line)
-            usd = entry["usd"]
-            if isinstance(usd, bool) or not isinstance(usd, (int, float)) or not 0 <= usd < 1e9:
-                raise ValueError(f"usd: expected dollars >= 0, got {usd!r:.40}")
+            key = str(entry["key"])
+            if "usd" in entry:
+                usd = _dollars(entry["usd"])
+                total, dearest = total + usd, max(dearest, usd)
+                open_calls.pop(key, None)
+            elif "pending" in entry:
+                open_calls[key] = _dollars(entry["pending"])
+            elif entry.get("closed") is True:
+                open_calls.pop(key, None)
+            else:
+                raise ValueError("expected usd, pending or closed")
         except (ValueError, KeyError, TypeError) as err:
             raise DatasetError(f"{name}:{number}: not a spend line ({err})") from err
-        total += float(usd)
-        dearest = max(dearest, float(usd))
-    return total, dearest
+    return total + sum(max(e, dearest) for e in open_calls.values()), dearest
+
+
+def _dollars(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1e9:
+        raise ValueError(f"expected dollars >= 0, got {value!r:.40}")
+    return float(value)
 
 
 MAX_LEDGER_BYTES = 64 * 1024 * 1024

@@ -220,6 +220,8 @@ class BridgeBackend:
         if self._timed_out:
             timeout = self.load_timeout_s if call == "load_scene" else self.timeout_s
             return self._fail(call, f"gave no answer within {timeout:g} s")
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self._process.wait(timeout=1)  # a pipe that closed may be a moment ahead of the exit
         code = self._process.poll()
         return self._fail(call, "died" + ("" if code is None else f" (exit status {code})"))
 
