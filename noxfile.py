@@ -67,3 +67,5 @@ def bench(session: nox.Session) -> None:
     session.run("python", "benchmarks/bench_robots.py")
     session.install("pytest")  # bench_step.py drives the tests' timed Stretch stand-in
     session.run("python", "benchmarks/bench_step.py")
+    session.run("python", "benchmarks/bench_ratelimit.py")  # 8 workers against a TPM limit
+    session.run("python", "benchmarks/cap_overshoot.py")  # the cap's bound
