@@ -4,8 +4,9 @@ episode of three decisions). Three cases, each with 1, 2 and 4 workers:
 - ``usage reported``: 8 episodes under a $4 cap;
 - ``no usage``: the same, the server sending no ``usage`` block (each such call counts at its
   ceiling);
-- ``kill -9, resumed``: ``fastsmartway eval`` under a $17 cap killed after 8 billed calls, then
-  the same command run again; the figure is what both invocations billed.
+- ``kill -9, resumed``: ``fastsmartway eval`` with episodes of 20 steps under a $17 cap, killed
+  after 10 billed calls (in the middle of the first episodes, before any row), then the same
+  command run again; the figure is what both invocations billed.
 
 Prints the dollars billed by the server and the bound the cap guarantees (cap + one step per
 worker).
@@ -44,7 +45,8 @@ def main() -> None:
                   flush=True)  # fmt: skip
     for workers in (1, 2, 4):
         with tempfile.TemporaryDirectory() as folder:
-            killed_at, billed = trust.killed_then_resumed(Path(folder), workers)
+            killed_at, billed = trust.killed_then_resumed(Path(folder), workers, kill_after=10,
+                                                          steps=20)  # fmt: skip
         print(f"| kill -9 after ${killed_at}, resumed | {workers} | ${billed:.2f} | $17.00 | "
               f"${17 + workers:.2f} | - |", flush=True)  # fmt: skip
 

@@ -76,23 +76,23 @@ def test_a_call_abandoned_at_the_decision_deadline_counts_at_its_ceiling(tmp_pat
 # -- row 2: kill -9, then the same command -------------------------------------------------
 
 
-def _eval_command(url, out, cap, workers=1):
+def _eval_command(url, out, cap, workers=1, steps=3):
     return [
         sys.executable, "-m", "fastsmartway.cli", "eval", "--mllm", "openai", "--model", "m",
         "--base-url", url, "--price-in", "1000", "--price-out", "0", "--max-cost-usd", str(cap),
-        "--workers", str(workers), "--episodes", "8", "--max-steps", "3", "--no-preflight",
+        "--workers", str(workers), "--episodes", "8", "--max-steps", str(steps), "--no-preflight",
         "--no-progress", "--tagger", "auto", "--out", str(out),
     ]  # fmt: skip
 
 
-def killed_then_resumed(folder, workers=1, cap=17, kill_after=8):
+def killed_then_resumed(folder, workers=1, cap=17, kill_after=8, steps=3):
     """Billed calls of ``eval`` killed (kill -9) once the server billed ``kill_after`` calls,
     then run again with the same command: (billed at the kill, billed in all)."""
     out = folder / "ev"
     env = {**os.environ, "OPENAI_API_KEY": "sk-test", "FASTSMARTWAY_MAX_RETRIES": "0"}
     with FakeServer() as server:
         server.responder = charging = Charging()
-        child = subprocess.Popen(_eval_command(server.url, out, cap, workers), env=env,
+        child = subprocess.Popen(_eval_command(server.url, out, cap, workers, steps), env=env,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
         deadline = time.monotonic() + 120
         while charging.billed < kill_after and time.monotonic() < deadline:
@@ -100,18 +100,19 @@ def killed_then_resumed(folder, workers=1, cap=17, kill_after=8):
         child.send_signal(signal.SIGKILL)
         child.wait(timeout=30)
         killed_at = charging.billed
-        again = subprocess.run(_eval_command(server.url, out, cap, workers), env=env,
+        again = subprocess.run(_eval_command(server.url, out, cap, workers, steps), env=env,
                                capture_output=True, text=True, timeout=300)  # fmt: skip
         assert again.returncode in (0, 1, 3), again.stderr  # 3: every run left was capped
     return killed_at, charging.billed
 
 
 def test_a_killed_invocations_spend_counts_on_resume(tmp_path):
-    """Cap $17, 1 worker, $1 a step: kill -9 in the middle of an episode (after 8 calls of 3
-    an episode), then the same command. Across both invocations the server bills at most $18
-    (cap + one step); before, the killed attempt's spend was in its trace only: $23."""
-    killed_at, billed = killed_then_resumed(tmp_path)
-    assert killed_at >= 8
+    """Cap $17, 1 worker, $1 a step, episodes of 20 steps: kill -9 in the middle of the first
+    episode (after 10 calls, before any row), then the same command. Across both invocations
+    the server bills at most $18 (cap + one step); before, the killed attempt's spend was not
+    counted and $27 were billed."""
+    killed_at, billed = killed_then_resumed(tmp_path, kill_after=10, steps=20)
+    assert killed_at >= 10
     assert billed <= 18, (killed_at, billed)
     assert billed > killed_at  # the resumed run did go on
 
