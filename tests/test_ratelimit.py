@@ -202,3 +202,26 @@ def test_on_a_dask_cluster_the_cap_and_the_limiter_live_in_dask():
     assert charging.billed <= 4 + 2  # the cap: cap + one step per worker
     assert report.stopped is not None
     assert refused == 0
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_a_reply_settles_its_estimate_whole_or_streamed(stream):
+    """The client debits its estimate before the request and the reply's usage settles it, for
+    a whole reply and for a streamed one (usage in the last chunk): the bucket ends at its
+    start less the 120 tokens used, not less the estimate."""
+    from fake_server import completion, sse_events
+    from fastsmartway import OpenAIChat, RetryPolicy
+    from test_client import PROMPT
+
+    clock = Clock()
+    rate = RateLimiter(tpm=60_000, clock=clock, sleep=clock.sleep)  # a bucket of 10,000
+    with FakeServer() as server:
+        server.script = [("sse", sse_events("{}"), 0.0) if stream else
+                         ("json", 200, completion("{}", usage=(100, 20, 120)), {})]  # fmt: skip
+        with OpenAIChat("m", base_url=server.url, api_key="k", stream=stream,
+                        retry=RetryPolicy(max_retries=0)) as chat:  # fmt: skip
+            chat.use_rate_limiter(rate)
+            chat.complete(PROMPT)
+    with rate._state.held() as live:
+        assert live["tokens"] == pytest.approx(10_000 - 120)
+        assert live["dearest"] >= 1024  # the estimate counted max_tokens
