@@ -10,7 +10,7 @@ import pytest
 
 from fake_server import FakeServer, TokenLimited
 from fastsmartway import InvalidInputError
-from fastsmartway.coordination import DaskState, LocalState, ManagerState, state_for
+from fastsmartway.coordination import LocalState, ManagerState, state_for
 from fastsmartway.eval import evaluate
 from fastsmartway.ratelimit import RateLimiter, reset_seconds
 from fastsmartway.sim import ProceduralEnvironment, procedural_episodes
@@ -175,33 +175,25 @@ def _bump(state, _task=0):
 def test_on_a_dask_cluster_the_cap_and_the_limiter_live_in_dask():
     """A LocalCluster of two worker processes on 127.0.0.1: the state is Dask's Lock and
     Variable (no manager socket a worker on another host could not reach), every worker sees
-    the same dict, and the cap's bound and the rate limit hold through it."""
-    distributed = pytest.importorskip("distributed")
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", scheduler_port=0,
-                                       dashboard_address="127.0.0.1:0")  # fmt: skip
-    with cluster, distributed.Client(cluster) as client:
-        executor = client.get_executor()
-        state = state_for(executor, {"n": 0})
-        assert isinstance(state, DaskState)
-        bumps = [executor.submit(_bump, state, k) for k in range(6)]  # distinct: Dask dedups
-        assert sorted(f.result() for f in bumps) == [1, 2, 3, 4, 5, 6]
-        state.close()
-        charging = Charging()
-        with FakeServer() as server:
-            server.responder = TokenLimited(charging, tpm=TPM, cost=1010, burst=TPM / 6)
-            try:
-                report = evaluate(procedural_episodes(8, 0), ProceduralEnvironment,
-                                  Factory(server.url), executor=executor, workers=2,
-                                  progress=False, prices=PRICE, max_cost_usd=4.0,
-                                  tpm=TPM)  # fmt: skip
-            finally:
-                while Factory.made:
-                    Factory.made.pop().close()
-            refused = server.responder.refused
-    assert charging.billed <= 4 + 2  # the cap: cap + one step per worker
-    assert report.stopped is not None
-    assert refused == 0
+    the same dict, and the cap's bound and the rate limit hold through it. Run in a fresh
+    interpreter (``dask_shared.py``), bounded in time: the cluster's worker processes then do
+    not share this process's state left by earlier tests (its process pools, its signals)."""
+    pytest.importorskip("distributed")
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).with_name("dask_shared.py")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=300, cwd=script.parent)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["state"] == "DaskState"
+    assert result["bumps"] == [1, 2, 3, 4, 5, 6]  # six tasks on two workers, one counter
+    assert result["billed"] <= 4 + 2  # the cap: cap + one step per worker
+    assert result["stopped"]
+    assert result["refused"] == 0
 
 
 @pytest.mark.parametrize("stream", [False, True])
