@@ -217,3 +217,22 @@ def test_a_reply_settles_its_estimate_whole_or_streamed(stream):
     with rate._state.held() as live:
         assert live["tokens"] == pytest.approx(10_000 - 120)
         assert live["dearest"] >= 1024  # the estimate counted max_tokens
+
+
+def test_a_server_error_without_retry_after_still_backs_off_under_the_limiter():
+    """The limiter takes over the wait only where the server named one (a 429, a Retry-After);
+    a bare 500 keeps the client's own backoff, so a limited client does not hammer it."""
+    from fake_server import completion
+    from fastsmartway import OpenAIChat, RetryPolicy
+    from test_client import PROMPT
+
+    slept = []
+    with FakeServer() as server:
+        server.script = [("json", 500, {"error": {"message": "down"}}, {}),
+                         ("json", 200, completion("{}"), {})]  # fmt: skip
+        with OpenAIChat("m", base_url=server.url, api_key="k", sleep=slept.append,
+                        retry=RetryPolicy(max_retries=1)) as chat:  # fmt: skip
+            chat.use_rate_limiter(RateLimiter())
+            chat.complete(PROMPT)
+    assert len(slept) == 1
+    assert slept[0] > 0

@@ -28,6 +28,7 @@ __all__ = [
     "non_negative",
     "positive",
     "positive_int",
+    "relative_parts",
 ]
 
 _REALS = (int, float, np.integer, np.floating)
@@ -154,6 +155,16 @@ def jpeg_or_rgb(name: str, value: Any) -> npt.NDArray[np.uint8] | bytes:
     image: npt.NDArray[np.uint8] = value.view()
     image.flags.writeable = False
     return image
+
+
+def relative_parts(path: str) -> list[str] | None:
+    """The parts of ``path`` when it is a relative POSIX path with no empty, ``.`` or ``..``
+    part and no backslash (a name a file from elsewhere gives, kept inside its folder); else
+    None."""
+    parts = path.split("/")
+    if path.startswith("/") or "\\" in path or any(p in ("", ".", "..") for p in parts):
+        return None
+    return parts
 
 
 def loads_or_none(raw: str) -> Any:

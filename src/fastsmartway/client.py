@@ -452,7 +452,7 @@ class OpenAIChat:
                     raise error
                 last = error
                 asked = wire.retry_after(response.headers.get("retry-after"), time.time())
-                if limiter is not None:
+                if limiter is not None and (asked is not None or status == 429):
                     wait = 0.0  # the limiter holds every client until the server's wait ends
                 elif asked is not None:
                     wait = min(asked, self.retry.max_retry_after_s)

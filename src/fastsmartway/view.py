@@ -17,6 +17,7 @@ import stat
 from pathlib import Path
 from typing import Any
 
+from ._checks import relative_parts
 from .errors import TraceError
 from .records import FORMAT, StepRecord, Trace, read_trace
 
@@ -81,13 +82,8 @@ def kept_image(trace_path: Path, name: str) -> bytes:
         TraceError: why the image is not one of the trace's own (the page shows it as a note).
     """
     folder = trace_path.with_suffix(".images")
-    parts = name.split("/")
-    if (
-        name.startswith("/")
-        or "\\" in name
-        or any(p in ("", ".", "..") for p in parts)
-        or (len(parts) != 2 or parts[0] != folder.name)
-    ):
+    parts = relative_parts(name)
+    if parts is None or len(parts) != 2 or parts[0] != folder.name:
         raise TraceError(f"{name[:120]!r} is not a file of the trace's images folder "
                          f"({folder.name}/)")  # fmt: skip
     try:

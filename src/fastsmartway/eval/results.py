@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from .._checks import relative_parts
 from ..errors import DatasetError
 from ..scheduling import Scheduling
 
@@ -52,8 +53,7 @@ def _relative_file(value: str | None) -> str | None:
     cannot point a reader outside its folder)."""
     if value is None:
         return None
-    parts = value.split("/")
-    if value.startswith("/") or "\\" in value or any(p in ("", ".", "..") for p in parts):
+    if relative_parts(value) is None:
         raise ValueError(
             f"trace: expected a relative path inside the eval's folder, got {value[:120]!r}"
         )
