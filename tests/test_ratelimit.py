@@ -236,3 +236,12 @@ def test_a_server_error_without_retry_after_still_backs_off_under_the_limiter():
             chat.complete(PROMPT)
     assert len(slept) == 1
     assert slept[0] > 0
+
+
+def test_a_bad_budget_is_refused_before_anything_is_written(tmp_path):
+    import fake_env
+
+    with pytest.raises(InvalidInputError, match="tpm: expected an integer >= 1, got 0"):
+        evaluate([fake_env.episode(1, 2.5)], fake_env.make_environment, fake_env.make_navigator,
+                 results_path=tmp_path / "out" / "results.jsonl", progress=False, tpm=0)  # fmt: skip
+    assert not (tmp_path / "out").exists()

@@ -394,6 +394,7 @@ def _checked(
     max_cost_usd: float | None,
     settings: dict[str, Any],
     prices: Mapping[str, Price] | None = None,
+    rates: tuple[int | None, int | None] = (None, None),
 ) -> list[Episode]:
     model = settings.get("model")
     if max_cost_usd is not None and isinstance(model, str) and price_for(model, prices) is None:
@@ -407,6 +408,9 @@ def _checked(
     _checks.positive_int("runs", runs)
     if max_cost_usd is not None:
         _checks.non_negative("max_cost_usd", max_cost_usd, "USD")
+    for name, rate in zip(("tpm", "rpm"), rates, strict=True):  # before any file is written
+        if rate is not None:
+            _checks.integer(name, rate, 1)
     return todo
 
 
@@ -548,7 +552,7 @@ def evaluate(
             process pool cannot pickle).
         DatasetError: the results file has other settings, a bad row, or is in use.
     """
-    todo = _checked(episodes, runs, max_cost_usd, settings or {}, prices)
+    todo = _checked(episodes, runs, max_cost_usd, settings or {}, prices, rates=(tpm, rpm))
     scoring = Scoring.make(**rule) if scoring is None else scoring
     plan = _Plan.make(todo, runs, scoring, settings)
     results = None if results_path is None else ResultsFile(results_path)
