@@ -38,7 +38,7 @@ def test_rendered_depth_matches_analytic_depth():
     """A level camera 3.95 m from a wall's face: wall pixels read 3.95, floor pixels 1.25 / ry."""
     world = sim.Simulator(hall())
     world.place(2.0, 0.0, 0.0)
-    depth, labels, _ = world.render(0.0, 64)
+    depth, labels, _, _ = world.render(0.0, 64)
     k = fsw.Intrinsics.from_hfov(64, 64)
     ry = (np.arange(64) - k.cy) / k.fy
     face = 6.0 - T - 2.0
@@ -56,8 +56,8 @@ def test_rendered_box_depth_and_label():
     sofa = sim.Box("sofa", 3.5, -0.5, 4.4, 0.5, 0.0, 0.85)
     world = sim.Simulator(hall([sofa]))
     world.place(2.0, 0.0, 0.0)
-    depth, labels, _ = world.render(0.0, 128)
-    row_sofa = 64 + 20  # below the horizon: the ray meets the sofa's front at z-depth 1.5
+    depth, labels, _, _ = world.render(0.0, 128)
+    row_sofa = 64 + 36  # seat height (0.39 m): the ray meets the sofa's front at z-depth 1.5
     assert depth[row_sofa, 64] == pytest.approx(1.5, rel=1e-5)
     assert sim.simulator.label_name(int(labels[row_sofa, 64])) == "sofa"
     assert depth[60, 64] == pytest.approx(

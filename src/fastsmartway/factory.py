@@ -18,9 +18,9 @@ if TYPE_CHECKING:
 
 __all__ = ["MLLM_CHOICES", "TAGGER_CHOICES", "NavigatorFactory", "ram_tagger"]
 
-MLLM_CHOICES = ("oracle", "random", "openai")
-"""The models a factory builds: the privileged oracle (the built-in simulator only), the seeded
-random baseline, an ``OpenAIChat`` from the environment (``OPENAI_*``, ``FASTSMARTWAY_*``)."""
+MLLM_CHOICES = ("oracle", "follower", "random", "openai")
+"""The models a factory builds: the privileged oracle (the built-in simulator only), the
+rule-based follower that reads only the prompts, the seeded random baseline, an ``OpenAIChat`` from the environment (``OPENAI_*``, ``FASTSMARTWAY_*``)."""
 TAGGER_CHOICES = ("auto", "none", "mllm", "ram")
 """The taggers: ``auto`` (the simulator's ground truth; the MLLM elsewhere when a real one
 answers), none, the MLLM, RAM (with its weights)."""
@@ -103,7 +103,7 @@ class NavigatorFactory:
         return GroundTruthTagger(world)
 
     def _model(self, world: Any, episode: Any) -> Any:
-        from .sim import OracleMLLM, RandomMLLM
+        from .sim import FollowerMLLM, OracleMLLM, RandomMLLM
 
         if self.mllm == "oracle":
             if world is None:
@@ -111,6 +111,8 @@ class NavigatorFactory:
                     "the oracle reads the built-in simulator's map: not this environment"
                 )
             return OracleMLLM(world)
+        if self.mllm == "follower":
+            return FollowerMLLM()
         if self.mllm == "random":
             # CRC32, not hash(): string hashing is salted per process, so runs would differ
             return RandomMLLM(seed=zlib.crc32(str(episode.episode_id).encode()))

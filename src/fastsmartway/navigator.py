@@ -20,7 +20,7 @@ import os
 import threading
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from . import agent
@@ -187,9 +187,12 @@ class Navigator:
         """The current episode's trace file, if one is being written."""
         return None if self._trace is None else str(self._trace.path)
 
-    def reset(self, instruction: str, *, trace_path: str | os.PathLike[str] | None = None) -> None:
+    def reset(self, instruction: str, *, trace_path: str | os.PathLike[str] | None = None,
+              episode: Mapping[str, Any] | None = None) -> None:  # fmt: skip
         """Start a new episode for ``instruction``; the next ``step()`` is the initial panorama.
         An unfinished episode is ended first (its background work joined, the robot stopped).
+        ``episode`` (JSON values: its id, scene, the generator that made it) goes into the
+        trace's header as ``"episode"``.
 
         Raises:
             InvalidInputError: the instruction is empty or not text.
@@ -204,11 +207,12 @@ class Navigator:
                 "reset() called while a step() of this Navigator is running; wait for it"
             )
         try:
-            self._reset(instruction, trace_path)
+            self._reset(instruction, trace_path, dict(episode or {}))
         finally:
             self._busy.release()
 
-    def _reset(self, instruction: str, trace_path: str | os.PathLike[str] | None) -> None:
+    def _reset(self, instruction: str, trace_path: str | os.PathLike[str] | None,
+               episode: dict[str, Any]) -> None:  # fmt: skip
         if self._scope is not None:  # an episode left unfinished
             self._close_episode([])
         self._close_trace()
@@ -223,17 +227,7 @@ class Navigator:
             unique = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
             trace_path = os.path.join(self.trace_dir, f"episode-{self._episodes}-{unique}.jsonl")
         if trace_path is not None:
-            self._trace = TraceWriter(
-                trace_path,
-                {
-                    "package_version": __version__,
-                    "instruction": instruction,
-                    "config": self.config.to_dict(),
-                    "scheduling": self.scheduling.to_dict(),
-                    "mllm": type(self.mllm).__name__,
-                    "tagger": type(self.tagger).__name__,
-                },
-            )
+            self._trace = TraceWriter(trace_path, trace_header(self, instruction, episode))
 
     def run(
         self, instruction: str, *, trace_path: str | os.PathLike[str] | None = None
@@ -479,3 +473,17 @@ class Navigator:
             if self._state.done:
                 self._trace.result(self.result())
                 self._close_trace()
+
+
+def trace_header(navigator: Navigator, instruction: str, episode: dict[str, Any]) -> dict[str, Any]:
+    """The header of an episode's trace: the package, the instruction, the settings, the model
+    and tagger classes and, when the caller gave one, the episode's identity."""
+    return {
+        "package_version": __version__,
+        "instruction": instruction,
+        "config": navigator.config.to_dict(),
+        "scheduling": navigator.scheduling.to_dict(),
+        "mllm": type(navigator.mllm).__name__,
+        "tagger": type(navigator.tagger).__name__,
+        **({"episode": episode} if episode else {}),
+    }

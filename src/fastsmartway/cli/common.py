@@ -113,9 +113,10 @@ def tagger_flags(parser: argparse.ArgumentParser) -> None:
 def mllm_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mllm",
-        choices=("auto", "oracle", "random", "openai"),
+        choices=("auto", "oracle", "follower", "random", "openai"),
         default="auto",
-        help="auto: a real model if FASTSMARTWAY_MODEL is set, else the oracle (default)",
+        help="auto: a real model if FASTSMARTWAY_MODEL is set, else the oracle (default); "
+        "follower: a rule-based baseline that reads only the prompts",
     )
     parser.add_argument("--model", help="model name for --mllm openai (else FASTSMARTWAY_MODEL)")
     parser.add_argument(

@@ -363,6 +363,10 @@ def run_arm(args: argparse.Namespace, config: Any, out: Path, max_cost_usd: floa
 
     if own_prices(prices):  # the run's own prices, so that a replay prices its rows the same
         settings["prices"] = own_prices(prices)
+    if args.dataset != "r2r-ce":  # a resume under another generator would mix instructions
+        from ..sim.instructions import EPISODE_GENERATOR
+
+        settings["episode_generator"] = EPISODE_GENERATOR
     out.mkdir(parents=True, exist_ok=True)
     report = evaluate(
         episodes, make_environment, make_navigator, runs=args.runs, workers=args.workers,
@@ -438,8 +442,10 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
     if args.episodes is not None and args.episodes < len(episodes):
         episodes = episodes[: args.episodes]
     if args.mllm == "oracle":
-        raise CommandError("--mllm oracle reads the built-in simulator's map: use random or openai")
-    choice, openai = ("random", {}) if args.mllm == "random" else choose_mllm(args)
+        raise CommandError(
+            "--mllm oracle reads the built-in simulator's map: use follower, random or openai"
+        )
+    choice, openai = (args.mllm, {}) if args.mllm in ("random", "follower") else choose_mllm(args)
     if args.seed is not None and choice == "openai":
         openai["seed"] = args.seed
     if choice == "oracle":

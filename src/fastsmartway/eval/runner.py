@@ -166,7 +166,11 @@ class EpisodeWalk:
             CapReachedError: the next call would pass the spending cap (at a step boundary).
         """
         navigator, env, budget = self.navigator, self.env, self.budget
-        navigator.reset(episode.instruction, trace_path=trace)
+        about = {"id": episode.episode_id, "scene": episode.scene_id}
+        generator = getattr(env, "episode_generator", None)  # the built-in simulator's
+        if isinstance(generator, str):
+            about["generator"] = generator
+        navigator.reset(episode.instruction, trace_path=trace, episode=about)
         self.positions.append(tuple(env.position()))  # type: ignore[arg-type]
         try:
             while not navigator.done:

@@ -13,6 +13,7 @@ from __future__ import annotations
 from .baselines import GroundTruthTagger, OracleMLLM, RandomMLLM
 from .environment import ProceduralEnvironment, procedural_episodes
 from .episodes import generate_episode, shortest_path
+from .follower import FollowerMLLM
 from .generate import generate_scene
 from .grid import OccupancyGrid
 from .maps import draw_map
@@ -21,6 +22,7 @@ from .simulator import Simulator
 
 __all__ = [
     "Box",
+    "FollowerMLLM",
     "GroundTruthTagger",
     "OccupancyGrid",
     "OracleMLLM",

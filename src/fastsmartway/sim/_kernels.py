@@ -48,84 +48,135 @@ def _column_slabs(boxes, ox, oy, dx, dy, near, far, face):
 
 
 @njit(cache=True, nogil=True)
+def _room_of(rooms, px, py):
+    for r in range(rooms.shape[0]):
+        if rooms[r, 0] <= px <= rooms[r, 2] and rooms[r, 1] <= py <= rooms[r, 3]:
+            return r
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _crossed(near, far, order):
+    """The boxes a column crosses ahead of the camera, into ``order`` sorted by where the
+    column enters them (insertion sort: a column crosses few); returns how many."""
+    m = 0
+    for b in range(near.shape[0]):
+        if near[b] <= far[b] and far[b] > 0.0:
+            j = m
+            while j > 0 and near[order[j - 1]] > near[b]:
+                order[j] = order[j - 1]
+                j -= 1
+            order[j] = b
+            m += 1
+    return m
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _first_box(boxes, near, far, face, order, m, up, cam_h, best):
+    """The nearest box a pixel's ray meets before ``best``: (index or -1, depth, shade).
+    ``order[:m]`` is sorted by column entry, so the search ends at the first box that starts
+    beyond the nearest hit so far."""
+    hit = -1
+    shade = 0.0
+    for j in range(m):
+        b = order[j]
+        t0 = near[b]
+        if t0 >= best:
+            break  # this box and every later one start beyond the nearest hit
+        t1 = far[b]
+        z0 = boxes[b, 4]
+        z1 = boxes[b, 5]
+        side = True
+        if up == 0.0:
+            if cam_h < z0 or cam_h > z1:
+                continue
+        else:
+            a = (z0 - cam_h) / up
+            c = (z1 - cam_h) / up
+            if a > c:
+                a, c = c, a
+            if a > t0:
+                t0 = a
+                side = False
+            if c < t1:
+                t1 = c
+            if t0 > t1:
+                continue
+        if t0 <= 0.0:
+            t0 = 1e-6
+        if t0 < best:
+            best = t0
+            hit = b
+            shade = 1.0 if not side else (0.8 if face[b] == 0 else 0.65)
+    return hit, best, shade
+
+
+@njit(cache=True, nogil=True)
 def render(
-    boxes, box_labels, rooms, room_labels, width, height, fx, fy, cx, cy, ox, oy, cam_h, yaw,
-    ceiling,
+    boxes, box_labels, box_colours, rooms, room_labels, room_colours, width, height, fx, fy, cx,
+    cy, ox, oy, cam_h, yaw, ceiling, wall_label, ceiling_colour, wall_colour,
 ):  # fmt: skip
-    """z-depth (float32), label (int16) and shade (float32, 0..1) images of a level camera.
+    """z-depth (float32), label (int16), shade (float32, 0..1) and colour (int16 palette index)
+    images of a level camera.
 
     The camera sits at ``(ox, oy, cam_h)`` looking along world yaw ``yaw`` (radians, CCW).
     Pixel ``(u, v)`` travels, per metre of z-depth, ``forward = 1``, ``left = -(u - cx) / fx``,
     ``up = -(v - cy) / fy``. Every column of a level camera is a vertical plane, so the
-    horizontal slab test runs once per column and each pixel only checks heights.
+    horizontal slab test runs once per column; the boxes the column crosses are sorted by where
+    it enters them, and each pixel checks heights down that list until a box starts beyond its
+    nearest hit. A floor takes its room's floor colour; a wall (``wall_label``) the wall colour
+    of the room on the camera's side of it (``room_colours[r] = floor, wall``).
     """
     depth = np.full((height, width), np.inf, np.float32)
     labels = np.full((height, width), _NO_HIT, np.int16)
     shade = np.zeros((height, width), np.float32)
+    colour = np.zeros((height, width), np.int16)
     n = boxes.shape[0]
     cos_y = math.cos(yaw)
     sin_y = math.sin(yaw)
     near = np.empty(n)
     far = np.empty(n)
     face = np.empty(n, np.int64)
+    order = np.empty(n, np.int64)
     for u in range(width):
         left = -(u - cx) / fx
         dx = cos_y - left * sin_y
         dy = sin_y + left * cos_y
+        back = 0.06 / math.sqrt(1.0 + left * left)  # 6 cm back toward the camera, in z-depth
         _column_slabs(boxes, ox, oy, dx, dy, near, far, face)
+        m = _crossed(near, far, order)
         for v in range(height):
             up = -(v - cy) / fy
             best = np.inf
             best_label = _NO_HIT
             best_shade = 0.0
+            best_colour = 0
             if up < 0.0:  # the floor
                 best = -cam_h / up
-                px = ox + best * dx
-                py = oy + best * dy
-                best_label = 0
-                for r in range(rooms.shape[0]):
-                    if rooms[r, 0] <= px <= rooms[r, 2] and rooms[r, 1] <= py <= rooms[r, 3]:
-                        best_label = room_labels[r]
-                        break
+                r = _room_of(rooms, ox + best * dx, oy + best * dy)
+                best_label = 0 if r < 0 else room_labels[r]
+                best_colour = 0 if r < 0 else room_colours[r, 0]
                 best_shade = 0.85
             elif up > 0.0:  # the ceiling
                 best = (ceiling - cam_h) / up
                 best_label = 2
                 best_shade = 0.95
-            for b in range(n):
-                t0 = near[b]
-                t1 = far[b]
-                if t0 > t1 or t1 <= 0.0:
-                    continue
-                z0 = boxes[b, 4]
-                z1 = boxes[b, 5]
-                side = True
-                if up == 0.0:
-                    if cam_h < z0 or cam_h > z1:
-                        continue
-                else:
-                    a = (z0 - cam_h) / up
-                    c = (z1 - cam_h) / up
-                    if a > c:
-                        a, c = c, a
-                    if a > t0:
-                        t0 = a
-                        side = False
-                    if c < t1:
-                        t1 = c
-                    if t0 > t1:
-                        continue
-                if t0 <= 0.0:
-                    t0 = 1e-6
-                if t0 < best:
-                    best = t0
-                    best_label = box_labels[b]
-                    best_shade = 1.0 if not side else (0.8 if face[b] == 0 else 0.65)
+                best_colour = ceiling_colour
+            hit, t, hit_shade = _first_box(boxes, near, far, face, order, m, up, cam_h, best)
+            if hit >= 0:
+                best = t
+                best_label = box_labels[hit]
+                best_colour = box_colours[hit]
+                best_shade = hit_shade
+            if best_label == wall_label:
+                r = _room_of(rooms, ox + (best - back) * dx, oy + (best - back) * dy)
+                best_colour = wall_colour if r < 0 else room_colours[r, 1]
             if best < np.inf:
                 depth[v, u] = best
                 labels[v, u] = best_label
                 shade[v, u] = best_shade
-    return depth, labels, shade
+                colour[v, u] = best_colour
+    return depth, labels, shade, colour
 
 
 @njit(cache=True, nogil=True)

@@ -30,7 +30,7 @@ from .episodes import clear_line, planned_points
 from .scene import FURNITURE
 from .simulator import Simulator, label_name
 
-__all__ = ["GroundTruthTagger", "OracleMLLM", "RandomMLLM", "phase_of"]
+__all__ = ["GroundTruthTagger", "OracleMLLM", "RandomMLLM", "phase_of", "reply_for"]
 
 _PROGRESS = [{"Subgoal": "Follow the instruction to the goal", "Status": "In Progress"}]
 
@@ -54,7 +54,7 @@ def phase_of(prompt: Prompt) -> tuple[PhaseSpec | None, ReplyRules]:
     return (None if prompt.phase == TAGGING else PHASES[phase_named(prompt.phase)]), rules
 
 
-def _reply(
+def reply_for(
     spec: PhaseSpec,
     rules: ReplyRules,
     *,
@@ -64,9 +64,10 @@ def _reply(
     degree: int | None = None,
     safe: float = 1.0,
     summary: str = "Moving toward the goal.",
+    confuse: bool = False,
 ) -> str:
     """A valid reply of ``spec``'s phase: every key the phase asks for, from one table of
-    values."""
+    values (the baselines' shared reply writer)."""
     history = {"Trajectory Summary": summary, "Instruction Progress": _PROGRESS}
     values: dict[str, Any] = {
         "Thought": thought,
@@ -75,7 +76,7 @@ def _reply(
         "Action Option": option,
         "Degree": degree,
         "Safe Distance": round(max(0.0, safe), 2),
-        "Confuse": False,
+        "Confuse": confuse,
         "Updated History": history,
         **history,
     }
@@ -100,7 +101,7 @@ class RandomMLLM:
         if spec is None:
             return Completion(_tags(rules.n_images), "random")
         option = rng.choice("ABCDE")
-        text = _reply(
+        text = reply_for(
             spec, rules, thought="A random choice.", image=rng.randint(1, rules.n_images),
             option=option, degree=rng.randint(15, 90) if option in "BC" else None, safe=rng.uniform(0.5, 3.0),
         )  # fmt: skip
@@ -168,17 +169,19 @@ class OracleMLLM:
         if spec.panorama:
             yaws = self.panorama_yaws_deg[: rules.n_images]
             image = 1 + min(range(len(yaws)), key=lambda i: abs(wrap_deg(yaws[i] - turn)))
-            text = _reply(spec, rules, thought=thought, image=image, safe=min(ahead, 2.5))
+            text = reply_for(spec, rules, thought=thought, image=image, safe=min(ahead, 2.5))
         elif remaining < self.stop_within_m:
-            text = _reply(spec, rules, thought=thought + " I have arrived.", image=2,
+            text = reply_for(spec, rules, thought=thought + " I have arrived.", image=2,
                           option="E", safe=0.0)  # fmt: skip
         elif abs(turn) < 8.0:
-            text = _reply(spec, rules, thought=thought, image=2, option="A", safe=min(ahead, 2.5))
+            text = reply_for(
+                spec, rules, thought=thought, image=2, option="A", safe=min(ahead, 2.5)
+            )
         elif abs(turn) > 172.0:
-            text = _reply(spec, rules, thought=thought, image=2, option="D", safe=0.0)
+            text = reply_for(spec, rules, thought=thought, image=2, option="D", safe=0.0)
         else:
             option, image = ("B", 1) if turn > 0 else ("C", 3)
-            text = _reply(spec, rules, thought=thought, image=image, option=option,
+            text = reply_for(spec, rules, thought=thought, image=image, option=option,
                           degree=max(1, min(180, round(abs(turn)))), safe=min(ahead, 2.5))  # fmt: skip
         return Completion(text, "oracle", Usage(0, 0, 0))
 

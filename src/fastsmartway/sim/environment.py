@@ -9,6 +9,7 @@ from ..errors import InvalidInputError
 from ..protocols import Robot, Sensor
 from .episodes import generate_episode
 from .generate import generate_scene
+from .instructions import EPISODE_GENERATOR
 from .simulator import Simulator
 
 __all__ = ["ProceduralEnvironment", "procedural_episodes"]
@@ -26,6 +27,9 @@ def _scene_seed(episode: Episode) -> int:
 class ProceduralEnvironment:
     """Implements ``Environment`` for episodes made by :func:`procedural_episodes`; the current
     :class:`Simulator` is :attr:`simulator` (the oracle reads it)."""
+
+    episode_generator = EPISODE_GENERATOR
+    """The version of the generator that made the episodes (written in each trace's header)."""
 
     def __init__(self) -> None:
         self.simulator: Simulator | None = None

@@ -12,6 +12,7 @@ import numpy as np
 from ..episode import Episode, world_to_habitat, yaw_to_habitat_rotation
 from ..errors import InvalidInputError
 from .grid import OccupancyGrid
+from .instructions import compose_instruction
 from .scene import Scene
 
 __all__ = [
@@ -106,82 +107,22 @@ def _resample(points: list[Point], spacing: float) -> list[Point]:
     return out
 
 
-def _nearest_landmark(scene: Scene, point: Point, within: float) -> str | None:
-    best, name = within, None
-    for piece in scene.furniture:
-        dx = max(piece.x0 - point[0], 0.0, point[0] - piece.x1)
-        dy = max(piece.y0 - point[1], 0.0, point[1] - piece.y1)
-        d = math.hypot(dx, dy)
-        if d < best:
-            best, name = d, piece.label
-    return name
-
-
-def instruction_for_route(scene: Scene, waypoints: list[Point], rng: random.Random) -> str:
-    """An R2R-style instruction, in route order: the rooms passed through, turns (with a
-    landmark within 1.5 m when there is one) and the goal with its landmark."""
-    events: list[tuple[float, str]] = []
-    walk = rng.choice(("Walk", "Go", "Head"))
-    along = 0.0
-    rooms: list[str] = []
-    for a, b in itertools.pairwise(waypoints):
-        length = math.dist(a, b)
-        for k in range(int(length / 0.25) + 1):
-            t = min(1.0, k * 0.25 / length) if length else 0.0
-            room = scene.room_at(a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t)
-            if room is None or (rooms and rooms[-1] == room.type):
-                continue
-            rooms.append(room.type)
-            where = along + t * length
-            if len(rooms) == 2:
-                events.append((where, rng.choice((
-                    f"{walk} out of the {rooms[0]} into the {room.type}.",
-                    f"Leave the {rooms[0]} and go into the {room.type}.",
-                ))))  # fmt: skip
-            elif len(rooms) > 2:
-                events.append(
-                    (
-                        where,
-                        rng.choice(
-                            (f"Continue into the {room.type}.", f"Go through to the {room.type}.")
-                        ),
-                    )
-                )
-        along += length
-    if len(rooms) <= 1:
-        events.append((0.0, f"{walk} across the {rooms[0] if rooms else 'room'}."))
-    along = 0.0
-    for k in range(1, len(waypoints) - 1):
-        along += math.dist(waypoints[k - 1], waypoints[k])
-        before = math.atan2(
-            waypoints[k][1] - waypoints[k - 1][1], waypoints[k][0] - waypoints[k - 1][0]
+def instruction_for_route(
+    scene: Scene,
+    waypoints: list[Point],
+    rng: random.Random,
+    *,
+    start_yaw_deg: float | None = None,
+) -> str:
+    """An R2R-style instruction grounded in the route (:func:`~fastsmartway.sim.instructions.compose_instruction`):
+    an opening turn from ``start_yaw_deg`` (none when it is None), the real turns with a
+    landmark in sight nearby, the rooms in the order the path enters them, the goal's room and
+    landmark."""
+    if start_yaw_deg is None and len(waypoints) >= 2:
+        start_yaw_deg = math.degrees(
+            math.atan2(waypoints[1][1] - waypoints[0][1], waypoints[1][0] - waypoints[0][0])
         )
-        after = math.atan2(
-            waypoints[k + 1][1] - waypoints[k][1], waypoints[k + 1][0] - waypoints[k][0]
-        )
-        turn = math.degrees((after - before + math.pi) % (2 * math.pi) - math.pi)
-        if abs(turn) < 40:
-            continue
-        side = "left" if turn > 0 else "right"
-        landmark = _nearest_landmark(scene, waypoints[k], 1.5)
-        if landmark:
-            text = rng.choice(
-                (f"Turn {side} at the {landmark}.", f"Turn {side} near the {landmark}.")
-            )
-        else:
-            text = rng.choice((f"Turn {side}.", f"Take a {side} turn."))
-        events.append((along, text))
-    events.sort(key=lambda item: item[0])
-    goal_room = scene.room_at(*waypoints[-1])
-    landmark = _nearest_landmark(scene, waypoints[-1], 1.5)
-    in_room = f" in the {goal_room.type}" if goal_room is not None else ""
-    if landmark:
-        ending = rng.choice((f"Stop next to the {landmark}{in_room}.", f"Wait by the {landmark}."))
-    else:
-        ending = f"Stop{in_room}." if in_room else "Stop there."
-    sentences = [text for _, text in events]
-    deduped = [t for i, t in enumerate(sentences) if i == 0 or t != sentences[i - 1]]
-    return " ".join([*deduped, ending])
+    return compose_instruction(scene, waypoints, start_yaw_deg or 0.0, rng).text
 
 
 def generate_episode(
@@ -235,7 +176,7 @@ def generate_episode(
         goal_position=to3(goal),
         goal_radius=3.0,
         reference_path=tuple(to3(p) for p in waypoints),
-        instruction=instruction_for_route(scene, waypoints, rng),
+        instruction=instruction_for_route(scene, waypoints, rng, start_yaw_deg=yaw),
         geodesic_distance=distance,
         gt_locations=tuple(to3(p) for p in dense),
     )

@@ -11,13 +11,14 @@ from typing import IO, TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from ..episode import Vec3, habitat_to_world
-from .scene import LABELS, ROOM_TYPES, Scene
-from .simulator import N_LABELS, PALETTE
+from .scene import Scene
+from .shapes import main_colour, room_colour
+from .simulator import PALETTE
 
 if TYPE_CHECKING:
     from ..topdown import EpisodeMap, TopDownView
 
-__all__ = ["draw_episode_map", "draw_map", "font", "nice_step"]
+__all__ = ["Labeller", "draw_categories", "draw_episode_map", "draw_map", "font", "nice_step"]
 
 
 _FONTS = ("DejaVuSans.ttf", "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -48,14 +49,48 @@ def nice_step(span: float, ticks: int = 5) -> float:
     return next(m * power for m in (1.0, 2.0, 5.0, 10.0) if m * power >= raw)
 
 
-def _label(draw: Any, xy: tuple[float, float], text: str, size: tuple[int, int], **kw: Any) -> None:
-    """Text centred on ``xy``, moved inside the image when it would be clipped."""
-    face = kw.pop("font")
-    left, top, right, bottom = draw.textbbox((0, 0), text, font=face)
-    w, h = right - left, bottom - top
-    x = min(max(2.0, xy[0] - w / 2), size[0] - w - 2.0)
-    y = min(max(2.0, xy[1] - h / 2), size[1] - h - 2.0)
-    draw.text((x, y), text, font=face, **kw)
+class Labeller:
+    """Places text labels on a drawing so that no two overlap: each label goes at its anchor or,
+    when that box is taken, at the nearest free spot on rings around it (up to ``reach`` px);
+    one that finds no free spot is left out and counted in :attr:`dropped`."""
+
+    def __init__(self, draw: Any, area: tuple[int, int, int, int], reach: int = 60) -> None:
+        self.draw, self.area, self.reach = draw, area, reach
+        self.placed: list[tuple[float, float, float, float]] = []
+        self.dropped: list[str] = []
+
+    def _free(self, box: tuple[float, float, float, float]) -> bool:
+        x0, y0, x1, y1 = box
+        left, top, right, bottom = self.area
+        if x0 < left or y0 < top or x1 > right or y1 > bottom:
+            return False
+        return all(x1 <= a0 or a1 <= x0 or y1 <= b0 or b1 <= y0 for a0, b0, a1, b1 in self.placed)
+
+    def add(self, xy: tuple[float, float], text: str, **kw: Any) -> bool:
+        """Draw ``text`` centred on ``xy`` or as near it as is free; False if it was left out."""
+        face = kw["font"]
+        left, top, right, bottom = self.draw.textbbox((0, 0), text, font=face)
+        w, h = right - left + 2, bottom - top + 2
+        for dx, dy in _ring_offsets(self.reach, max(4, h // 2)):
+            x = xy[0] - w / 2 + dx
+            y = xy[1] - h / 2 + dy
+            box = (x, y, x + w, y + h)
+            if self._free(box):
+                self.placed.append(box)
+                self.draw.text((x + 1 - left, y + 1 - top), text, **kw)
+                return True
+        self.dropped.append(text)
+        return False
+
+
+def _ring_offsets(reach: int, step: int) -> list[tuple[int, int]]:
+    """(0, 0), then points on squares of growing radius, nearest first."""
+    out = [(0, 0)]
+    for r in range(step, reach + 1, step):
+        ring = [(dx, dy) for dx in range(-r, r + 1, step) for dy in range(-r, r + 1, step)
+                if max(abs(dx), abs(dy)) >= r - step + 1]  # fmt: skip
+        out += sorted(ring, key=lambda d: d[0] ** 2 + d[1] ** 2)
+    return out
 
 
 class _Overlay(Protocol):
@@ -104,6 +139,11 @@ class _Canvas:
                 self.band + (self.y1 + self.margin - y) * self.ppm)  # fmt: skip
 
     @property
+    def map_area(self) -> tuple[int, int, int, int]:
+        """The drawing's pixels between the title band and the legend: left, top, right, bottom."""
+        return (2, self.band + 2, self.width - 2, self.height - self.legend_h - 2)
+
+    @property
     def size(self) -> tuple[int, int]:
         return (self.width, self.height)
 
@@ -148,22 +188,23 @@ def draw_map(
     a title band (``title``, e.g. the outcome), a legend (``legend``) and a scale bar; labels never
     clipped. ``path`` is a file name or a binary file the PNG is written to."""
     canvas = _Canvas(scene.bounds, pixels_per_m, LEGEND if legend else ())
-    draw, px, size, small = canvas.draw, canvas.px, canvas.size, canvas.small
+    draw, px, small = canvas.draw, canvas.px, canvas.small
     for room in scene.rooms:
-        colour = tuple(int(c) for c in PALETTE[N_LABELS + ROOM_TYPES.index(room.type)])
+        colour = tuple(int(c) for c in PALETTE[room_colour(room.type)])
         draw.rectangle([px(room.x0, room.y1), px(room.x1, room.y0)], fill=colour)
     for wall in scene.walls:
         draw.rectangle([px(wall.x0, wall.y1), px(wall.x1, wall.y0)], fill=(30, 30, 30))
     for piece in scene.furniture:
-        colour = tuple(int(c) for c in PALETTE[LABELS.index(piece.label)])
+        colour = tuple(int(c) for c in PALETTE[main_colour(piece.label)])
         draw.rectangle(
             [px(piece.x0, piece.y1), px(piece.x1, piece.y0)], fill=colour, outline=(60, 60, 60)
         )
-    for room in scene.rooms:
-        _label(draw, px(*room.centre), room.name, size, font=small, fill=(40, 40, 40))
-    for piece in scene.furniture:
-        _label(draw, px(*piece.centre), piece.label, size, font=small, fill=(0, 0, 0))
     canvas.paths(episode, agent_path)
+    labels = Labeller(draw, canvas.map_area)
+    for room in scene.rooms:
+        labels.add(px(*room.centre), room.name, font=small, fill=(40, 40, 40))
+    for piece in scene.furniture:
+        labels.add(px(*piece.centre), piece.label, font=small, fill=(0, 0, 0))
     canvas.save(path, title)
 
 
@@ -295,3 +336,42 @@ def _scale_bar(draw: Any, width: int, pixels_per_m: float, face: Any) -> None:
     label = f"{metres:g} m"
     draw.text((right - bar - 8 - draw.textlength(label, font=face), y - 8), label, font=face,
               fill=white)  # fmt: skip
+
+
+def draw_categories(path: str | os.PathLike[str] | IO[bytes], size_px: int = 160) -> None:
+    """A sheet of every furniture category as the model sees it: one piece against the far
+    wall of a room of a type that holds it, seen from 2.6 m at the robot's camera height, its
+    name under each view (docs/simulator.md, "What the model sees")."""
+    from PIL import Image, ImageDraw
+
+    from .scene import FURNITURE, ROOM_FURNITURE, Box, Room
+    from .simulator import Simulator
+
+    columns, caption = 5, 18
+    rows = -(-len(FURNITURE) // columns)
+    sheet = Image.new("RGB", (columns * (size_px + 6) + 6, rows * (size_px + caption + 6) + 6),
+                      (255, 255, 255))  # fmt: skip
+    draw, face = ImageDraw.Draw(sheet), font(13)
+    for k, label in enumerate(FURNITURE):
+        kind = next(t for t, held in ROOM_FURNITURE.items() if label in held)
+        long_side, short_side, height = FURNITURE[label]
+        piece = Box(
+            label, 3.0 - long_side / 2, 4.88 - short_side, 3.0 + long_side / 2, 4.88, 0.0, height
+        )
+        walls = tuple(Box("wall", *w) for w in ((-0.1, -0.1, 6.1, 0.0), (-0.1, 4.9, 6.1, 5.0),
+                                                (-0.1, 0.0, 0.0, 4.9), (6.0, 0.0, 6.1, 4.9)))  # fmt: skip
+        world = Simulator(
+            Scene((Room(kind, kind, 0.0, 0.0, 6.0, 4.9),), walls, (piece,)), guard=None
+        )
+        world.place(3.0, 4.88 - short_side - 2.6, 90.0)
+        _, _, shade, colour = world.render(90.0, size_px)
+        depth = world.render(90.0, size_px)[0]
+        image = Image.fromarray(world.rgb(colour, shade, depth))
+        x, y = 6 + (k % columns) * (size_px + 6), 6 + (k // columns) * (size_px + caption + 6)
+        sheet.paste(image, (x, y))
+        width = draw.textlength(label, font=face)
+        draw.text((x + (size_px - width) / 2, y + size_px + 2), label, font=face, fill=(0, 0, 0))
+    if isinstance(path, (str, os.PathLike)):
+        sheet.save(os.fspath(path), format="PNG")
+    else:
+        sheet.save(path, format="PNG")

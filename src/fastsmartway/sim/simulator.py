@@ -25,6 +25,7 @@ from ..protocols import Command, MotionResult, Pose, Stop
 from . import _kernels
 from .grid import OccupancyGrid
 from .scene import LABELS, ROOM_TYPES, Scene
+from .shapes import colour_index, colour_table, parts_of, room_colour
 
 __all__ = ["PALETTE", "Simulator", "label_name"]
 
@@ -42,24 +43,9 @@ def label_name(label: int) -> str:
     return "nothing"
 
 
-def _palette() -> npt.NDArray[np.uint8]:
-    colours = {
-        "floor": (150, 140, 125), "wall": (225, 222, 212), "ceiling": (245, 245, 240),
-        "bed": (70, 90, 170), "sofa": (160, 60, 60), "table": (140, 95, 55), "chair": (180, 130, 70),
-        "fridge": (235, 240, 245), "sink": (200, 210, 220), "toilet": (250, 250, 250), "desk": (120, 80, 45),
-        "tv": (25, 25, 30), "shelf": (110, 70, 40), "plant": (50, 140, 60), "bathtub": (230, 235, 240),
-        "oven": (60, 60, 65), "armchair": (150, 110, 60), "wardrobe": (130, 90, 60),
-    }  # fmt: skip
-    floors = {
-        "bedroom": (180, 150, 120), "kitchen": (200, 200, 190), "living room": (160, 120, 85),
-        "bathroom": (170, 200, 210), "hallway": (140, 130, 120), "office": (120, 130, 140),
-        "dining room": (170, 130, 95),
-    }  # fmt: skip
-    table = [colours[name] for name in LABELS] + [floors[t] for t in ROOM_TYPES] + [(0, 0, 0)]
-    return np.array(table, dtype=np.uint8)
-
-
-PALETTE = _palette()
+PALETTE = colour_table()
+"""The renderer's colours (``fastsmartway.sim.shapes``): named part colours, then each room
+type's floor and wall."""
 
 
 class Simulator:
@@ -107,17 +93,23 @@ class Simulator:
             raise InvalidInputError(f"guard_step_m: expected metres > 0, got {guard_step_m!r}")
         self.guard_stops = 0
         self.grid = OccupancyGrid.from_scene(scene, resolution_m, robot_radius_m)
-        boxes = [*scene.walls, *scene.furniture]
-        self._boxes = np.array(
-            [[b.x0, b.y0, b.x1, b.y1, b.z0, b.z1] for b in boxes], dtype=np.float64
-        ).reshape(-1, 6)
-        self._box_labels = np.array([LABELS.index(b.label) for b in boxes], dtype=np.int64)
+        # walls as they are, each piece of furniture as its parts (docs/simulator.md)
+        drawn = [(w.x0, w.y0, w.x1, w.y1, w.z0, w.z1, colour_index("wall"), 1) for w in scene.walls]
+        for piece in scene.furniture:
+            label = LABELS.index(piece.label)
+            drawn += [(*part, label) for part in parts_of(piece, scene.rooms)]
+        self._boxes = np.array([d[:6] for d in drawn], dtype=np.float64).reshape(-1, 6)
+        self._box_colours = np.array([d[6] for d in drawn], dtype=np.int64)
+        self._box_labels = np.array([d[7] for d in drawn], dtype=np.int64)
         self._rooms = np.array(
             [[r.x0, r.y0, r.x1, r.y1] for r in scene.rooms], dtype=np.float64
         ).reshape(-1, 4)
         self._room_labels = np.array(
             [N_LABELS + ROOM_TYPES.index(r.type) for r in scene.rooms], dtype=np.int64
         )
+        self._room_colours = np.array(
+            [[room_colour(r.type), room_colour(r.type) + 1] for r in scene.rooms], dtype=np.int64
+        ).reshape(-1, 2)
         self.x = self.y = self.yaw_deg = 0.0
         self.episode: Episode | None = None
         self.trajectory: list[tuple[float, float]] = []
@@ -178,26 +170,33 @@ class Simulator:
 
     def render(
         self, yaw_deg: float, size_px: int, x: float | None = None, y: float | None = None
-    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int16], npt.NDArray[np.float32]]:
-        """z-depth, labels and shade of a level square view at world yaw ``yaw_deg``, with the
-        depth or RGB sensor's intrinsics when ``size_px`` is one of theirs (else 90 degrees HFOV)."""
+    ) -> tuple[
+        npt.NDArray[np.float32],
+        npt.NDArray[np.int16],
+        npt.NDArray[np.float32],
+        npt.NDArray[np.int16],
+    ]:
+        """z-depth, labels, shade and colour indices (into :data:`PALETTE`) of a level square
+        view at world yaw ``yaw_deg``, with the depth or RGB sensor's intrinsics when
+        ``size_px`` is one of theirs (else 90 degrees HFOV)."""
         known = {k.width: k for k in (self.depth_intrinsics, self.rgb_intrinsics)}
         k = known.get(size_px) or Intrinsics.from_hfov(size_px, size_px, 90.0)
-        images: tuple[npt.NDArray[np.float32], npt.NDArray[np.int16], npt.NDArray[np.float32]] = _kernels.render(
-            self._boxes, self._box_labels, self._rooms, self._room_labels, size_px, size_px,
-            k.fx, k.fy, k.cx, k.cy, self.x if x is None else x, self.y if y is None else y,
-            self.camera_height_m, math.radians(yaw_deg), self.scene.ceiling_m,
+        images: tuple[npt.NDArray[np.float32], npt.NDArray[np.int16], npt.NDArray[np.float32], npt.NDArray[np.int16]] = _kernels.render(
+            self._boxes, self._box_labels, self._box_colours, self._rooms, self._room_labels,
+            self._room_colours, size_px, size_px, k.fx, k.fy, k.cx, k.cy,
+            self.x if x is None else x, self.y if y is None else y, self.camera_height_m,
+            math.radians(yaw_deg), self.scene.ceiling_m, 1, colour_index("ceiling"), colour_index("wall"),
         )  # fmt: skip
         return images
 
     def rgb(
         self,
-        labels: npt.NDArray[np.int16],
+        colour: npt.NDArray[np.int16],
         shade: npt.NDArray[np.float32],
         depth: npt.NDArray[np.float32],
     ) -> npt.NDArray[np.uint8]:
-        """Colour from labels, face shading and a little distance fog."""
-        colours = PALETTE[np.where(labels < 0, len(PALETTE) - 1, labels)].astype(np.float32)
+        """Colour from the palette indices, face shading and a little distance fog."""
+        colours = PALETTE[colour].astype(np.float32)
         fog = 1.0 / (1.0 + 0.04 * np.where(np.isfinite(depth), depth, 30.0))
         image = colours * (0.35 + 0.65 * shade * fog)[..., None]
         return np.clip(image, 0, 255).astype(np.uint8)
@@ -208,9 +207,9 @@ class Simulator:
         labelled: list[tuple[object, npt.NDArray[np.int16]]] = []
         for yaw in yaws_deg:
             world_yaw = self.yaw_deg + float(yaw)
-            depth, _, _ = self.render(world_yaw, self.depth_intrinsics.width)
-            rgb_depth, labels, shade = self.render(world_yaw, self.rgb_intrinsics.width)
-            image = self.rgb(labels, shade, rgb_depth)
+            depth = self.render(world_yaw, self.depth_intrinsics.width)[0]
+            rgb_depth, labels, shade, colour = self.render(world_yaw, self.rgb_intrinsics.width)
+            image = self.rgb(colour, shade, rgb_depth)
             view = View(depth=depth, intrinsics=self.depth_intrinsics, yaw_deg=float(yaw),
                         height_m=self.camera_height_m, rgb=image)  # fmt: skip
             labelled.append((view.rgb, labels))
@@ -276,7 +275,7 @@ class Simulator:
 
     def _guard_view(self) -> View:
         """The forward depth frame the motion guard checks (no RGB: nothing else reads it)."""
-        depth, _, _ = self.render(self.yaw_deg, self.depth_intrinsics.width)
+        depth = self.render(self.yaw_deg, self.depth_intrinsics.width)[0]
         return View(depth=depth, intrinsics=self.depth_intrinsics, height_m=self.camera_height_m)
 
     def pose(self) -> Pose:

@@ -1,0 +1,69 @@
+"""The rule-based follower reads only the prompts (docs/simulator.md, "Baselines")."""
+
+from __future__ import annotations
+
+import inspect
+
+import fastsmartway as fsw
+from fastsmartway import sim
+from fastsmartway.factory import NavigatorFactory
+from fastsmartway.sim.follower import parse_instruction
+
+
+def test_it_is_built_with_no_arguments_and_holds_no_world():
+    assert not [p for p in inspect.signature(sim.FollowerMLLM).parameters]
+    follower = sim.FollowerMLLM()
+    assert not any(isinstance(v, (sim.Simulator, sim.Scene)) for v in vars(follower).values())
+
+
+def test_the_instruction_becomes_subgoals():
+    plan = parse_instruction(
+        "Walk out of the bedroom and turn left. Turn sharply right at the couch in the living "
+        "room. Bear left near the refrigerator. Go through the doorway into the corridor. "
+        "Stop next to the tub in the bathroom."
+    )
+    assert [(g.turn_deg, g.landmark, g.room, g.goal) for g in plan] == [
+        (90.0, None, None, False),
+        (-135.0, "sofa", "living room", False),
+        (45.0, "fridge", None, False),
+        (None, None, "hallway", False),
+        (None, "bathtub", "bathroom", True),
+    ]
+
+
+def test_it_answers_every_phase_with_valid_json_and_no_tokens():
+    env = sim.ProceduralEnvironment()
+    episode = sim.procedural_episodes(1, 5)[0]
+    env.reset(episode)
+    nav = NavigatorFactory("follower", fsw.AgentConfig())(env)
+    result = nav.run(episode.instruction)
+    phases = {r.phase for r in nav.records}
+    assert "initial" in phases
+    assert "step" in phases
+    assert all(r.failure is None for r in nav.records)
+    assert result.stop_called or len(nav.records) == fsw.AgentConfig().max_steps
+    assert all(r.decision is not None for r in nav.records)
+    nav.close()
+
+
+def _success_rate(mllm: str, seeds: range) -> float:
+    env = sim.ProceduralEnvironment()
+    wins = 0
+    for seed in seeds:
+        episode = sim.procedural_episodes(1, seed)[0]
+        env.reset(episode)
+        nav = NavigatorFactory(mllm, fsw.AgentConfig())(env)
+        result = nav.run(episode.instruction)
+        wins += result.stop_called and env.simulator.distance_to_goal() < 3.0
+        nav.close()
+    return wins / len(seeds)
+
+
+def test_it_follows_instructions_far_better_than_chance():
+    """On 16 episodes (measured 0.25 when written; random: 0.0)."""
+    follower, chance = (
+        _success_rate("follower", range(100, 116)),
+        _success_rate("random", range(100, 116)),
+    )
+    assert follower >= 0.12, (follower, chance)
+    assert follower > chance, (follower, chance)
