@@ -107,7 +107,7 @@ def test_an_older_trace_says_what_it_cannot_show(demo, tmp_path):
 
 def test_the_map_has_a_title_band_a_legend_and_unclipped_labels(tmp_path):
     """A title band with the outcome, a legend band, a scale bar; a label at the image's edge is
-    moved inside it rather than cut."""
+    moved inside the map area rather than cut."""
     from PIL import Image, ImageDraw
 
     from fastsmartway import sim
@@ -122,7 +122,8 @@ def test_the_map_has_a_title_band_a_legend_and_unclipped_labels(tmp_path):
         assert rgb.getpixel((2, rgb.height - 2)) == (245, 245, 245)  # the legend band
     canvas = Image.new("RGB", (100, 40), "white")
     draw = ImageDraw.Draw(canvas)
-    maps._label(draw, (98.0, 20.0), "refrigerator", canvas.size, font=maps.font(11), fill="black")
+    labels = maps.Labeller(draw, (0, 0, 100, 40))
+    assert labels.add((98.0, 20.0), "refrigerator", font=maps.font(11), fill="black")
     box = canvas.convert("L").point(lambda v: 255 if v < 128 else 0).getbbox()
     assert box is not None
     assert box[2] < 100  # the text's right edge is inside the image
