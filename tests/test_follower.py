@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import inspect
 
+import pytest
+
 import fastsmartway as fsw
 from fastsmartway import sim
 from fastsmartway.factory import NavigatorFactory
@@ -67,3 +69,30 @@ def test_it_follows_instructions_far_better_than_chance():
     )
     assert follower >= 0.12, (follower, chance)
     assert follower > chance, (follower, chance)
+
+
+def test_a_prompt_without_an_instruction_is_refused_by_name():
+    from fastsmartway.chat import Message, Prompt, TextPart
+
+    prompt = Prompt((Message("user", (TextPart("Step 1.\nImages:\n"),)),), phase="step",
+                    reply_keys=("Thought", "Selected Image", "Action Option", "Degree",
+                                "Safe Distance"))  # fmt: skip
+    with pytest.raises(fsw.InvalidInputError, match="expected an 'Instruction:' line"):
+        sim.FollowerMLLM().complete(prompt)
+
+
+def test_one_follower_over_two_episodes_answers_as_two_fresh_ones():
+    """Its state starts over with every initial prompt: nothing of one episode leaks."""
+    env = sim.ProceduralEnvironment()
+    shared = sim.FollowerMLLM()
+    for seed in (7, 8):
+        episode = sim.procedural_episodes(1, seed)[0]
+        answers = []
+        for model in (shared, sim.FollowerMLLM()):
+            env.reset(episode)
+            nav = fsw.Navigator(model, env.simulator, env.simulator,
+                                tagger=sim.GroundTruthTagger(env.simulator))  # fmt: skip
+            nav.run(episode.instruction)
+            answers.append([r.decision.to_json_dict() for r in nav.records if r.decision])
+            nav.close()
+        assert answers[0] == answers[1], seed

@@ -16,7 +16,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from ..camera import wrap_deg
 from ..chat import Prompt
+from ..errors import InvalidInputError
 from ..protocols import Completion, Usage
 from .baselines import phase_of, reply_for
 from .instructions import ROOM_SYNONYMS, SYNONYMS
@@ -151,36 +153,77 @@ def _room_seen(views: list[_View]) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class _Act:
+    """One answer: the action option, the image it goes toward, the turn for B/C, the safe
+    distance, whether it asks for a panorama (Confuse), and why."""
+
+    option: str
+    image: int
+    degree: int | None
+    safe: float
+    thought: str
+    confuse: bool = False
+
+    @property
+    def drives(self) -> bool:
+        return self.option == "A" and self.safe > 0.0 and not self.confuse
+
+
+def _stop(why: str) -> _Act:
+    return _Act("E", 2, None, 0.0, why)
+
+
+def _toward(view: _View, free: dict[float, float], why: str) -> _Act:
+    return _Act("A", view.index, None, _drive(free.get(view.yaw_deg, 1.0)), why)
+
+
+def _turn(degrees: float, free: dict[float, float], why: str) -> _Act:
+    """Turn by ``degrees`` (left positive); the drive after it only where the frontal views
+    cover the heading (beyond 30 degrees the safe profile turns without moving)."""
+    if abs(degrees) >= 165.0:
+        return _Act("D", 2, None, 0.0, f"{why} Turning around.")
+    left = degrees > 0
+    ahead = free.get(30.0 if left else -30.0, 0.0) if abs(degrees) <= 30.0 else 0.0
+    return _Act("B" if left else "C", 1 if left else 3, round(abs(degrees)), _drive(ahead),
+                f"{why} Turning {degrees:+.0f} degrees.")  # fmt: skip
+
+
+def _open_side(free: dict[float, float]) -> float:
+    """The more open of the two sides the sentences describe (+60 or -60 degrees)."""
+    return max((60.0, -60.0), key=lambda yaw: free.get(yaw, 0.0))
+
+
 class FollowerMLLM:
     """Follows the instruction from the prompt's text alone (no privileged state).
 
     Each episode starts with its initial prompt; what it keeps between prompts is its plan
-    (the instruction's subgoals), which subgoal it is on, whether that subgoal's turn is done
-    and how many decisions it has made.
+    (the instruction's subgoals), which subgoal it is on, whether that subgoal's turn is done,
+    how many decisions and moves it has made and what it saw last.
+
+    Raises (from ``complete``):
+        InvalidInputError: a decision prompt without an ``Instruction:`` line.
     """
 
+    MAX_DECISIONS = 20
+    """It stops at its 20th decision (the agent's default ``max_steps``) wherever it is."""
+
     def __init__(self) -> None:
-        self._plan: list[Subgoal] = []
+        self._start("")
+
+    def _start(self, instruction: str) -> None:
+        self._plan = parse_instruction(instruction)
         self._k = 0
         self._turned = False
         self._decisions = 0
         self._moves = 0
         self._asked = False
         self._last_free: dict[float, float] = {}
-        self._last_forward = False
-        self._heading = 0.0
-        self._route = 0.0
-
-    # -- state -----------------------------------------------------------------------------
-
-    def _start(self, instruction: str) -> None:
-        self._plan = parse_instruction(instruction)
-        self._k, self._turned, self._decisions, self._moves = 0, False, 0, 0
-        self._asked = False
+        self._last_drove = False
 
     @property
     def _current(self) -> Subgoal:
-        return self._plan[min(self._k, len(self._plan) - 1)]
+        return self._plan[self._k]
 
     def _advance(self) -> None:
         self._k = min(self._k + 1, len(self._plan) - 1)
@@ -188,34 +231,30 @@ class FollowerMLLM:
         self._moves = 0
         self._asked = False
 
-    # -- answers ---------------------------------------------------------------------------
-
     def complete(
         self, prompt: Prompt, *, response_schema: Mapping[str, Any] | None = None
     ) -> Completion:
         spec, rules = phase_of(prompt)
         if spec is None:
-            return Completion(
-                json.dumps({f"Image {i}": [] for i in range(1, rules.n_images + 1)}), "follower"
-            )
+            tags: dict[str, list[str]] = {
+                f"Image {i}": [] for i in range(1, rules.n_images + 1)
+            }  # it tags nothing
+            return Completion(json.dumps(tags), "follower")
         instruction, views, free = _read(prompt)
+        if not instruction.strip():
+            raise InvalidInputError(
+                f"FollowerMLLM: expected an 'Instruction:' line in the {prompt.phase} prompt"
+            )
         if prompt.phase == "initial" or not self._plan:
             self._start(instruction)
         self._decisions += 1
-        yaws = {v.index: v.yaw_deg for v in views}
         if spec.panorama:
-            image, distance, thought = self._choose_view(views, free)
-            self._heading += yaws.get(image, 0.0)
-            text = reply_for(spec, rules, thought=thought, image=image, safe=distance)
+            index, safe, thought = self._choose_view(views, free)
+            text = reply_for(spec, rules, thought=thought, image=index, safe=safe)
         else:
-            option, image, degree, distance, confuse, thought = self._step(
-                views, free, rules.disambiguation
-            )
-            if not confuse:
-                self._heading += {"A": yaws.get(image, 0.0), "B": float(degree or 0),
-                                  "C": -float(degree or 0), "D": 180.0}.get(option, 0.0)  # fmt: skip
-            text = reply_for(spec, rules, thought=thought, image=image, option=option, degree=degree,
-                             safe=distance, confuse=confuse)  # fmt: skip
+            act = self._step(views, free, rules.disambiguation)
+            text = reply_for(spec, rules, thought=act.thought, image=act.image, option=act.option,
+                             degree=act.degree, safe=act.safe, confuse=act.confuse)  # fmt: skip
         return Completion(text, "follower", Usage(0, 0, 0))
 
     def _choose_view(self, views: list[_View], free: dict[float, float]) -> tuple[int, float, str]:
@@ -230,15 +269,16 @@ class FollowerMLLM:
                     _drive(free.get(hit.yaw_deg, 1.0)),
                     f"I see the {want} in Image {hit.index}.",
                 )
+        aim = 0.0
         if goal.turn_deg is not None and not self._turned and goal.landmark is None:
-            self._route += goal.turn_deg
-            self._turned = True
+            aim, self._turned = goal.turn_deg, True
             if goal.room is None:
                 self._advance()
-        aim = _gap(self._route, self._heading)
         view = max(
             views,
-            key=lambda v: min(free.get(v.yaw_deg, 0.0), 4.0) - 0.03 * abs(_gap(v.yaw_deg, aim)),
+            key=lambda v: (
+                min(free.get(v.yaw_deg, 0.0), 4.0) - 0.03 * abs(wrap_deg(v.yaw_deg - aim))
+            ),
         )
         return (
             view.index,
@@ -246,213 +286,134 @@ class FollowerMLLM:
             f"Heading {aim:+.0f} degrees as the instruction says.",
         )
 
-    def _step(self, views: list[_View], free: dict[float, float], may_confuse: bool) -> _Answer:
-        final = self._plan[-1]
-        stuck = free == self._last_free and self._last_forward
+    def _step(self, views: list[_View], free: dict[float, float], may_confuse: bool) -> _Act:
+        """A frontal step; a forward move that went nowhere (the same sentences again) is
+        followed by a turn toward the open side rather than the same ask."""
+        stuck = self._last_drove and free == self._last_free
         self._last_free = dict(free)
-        answer = self._unstick(free) if stuck else None
-        answer = answer or self._decide(final, views, free, may_confuse)
-        self._last_forward = answer[0] == "A" and answer[3] > 0.0 and not answer[4]
-        return answer
+        if stuck and self._decisions < self.MAX_DECISIONS:
+            act = _turn(
+                60.0 if _open_side(free) > 0 else -60.0, free, "The last move went nowhere."
+            )
+        else:
+            act = self._decide(views, free, may_confuse)
+        self._last_drove = act.drives
+        if act.drives:
+            self._moves += 1
+        return act
 
-    def _unstick(self, free: dict[float, float]) -> _Answer | None:
-        """The last forward motion went nowhere (the same sentences again): turn toward the
-        more open side instead of asking for it again."""
-        if self._decisions >= 20:
-            return None
-        side = max((60.0, -60.0), key=lambda yaw: free.get(yaw, 0.0))
-        option, image = ("B", 1) if side > 0 else ("C", 3)
-        return (
-            option,
-            image,
-            60,
-            0.0,
-            False,
-            "The last move went nowhere; turning toward the open side.",
-        )
-
-    def _decide(
-        self, final: Subgoal, views: list[_View], free: dict[float, float], may_confuse: bool
-    ) -> _Answer:
-        shortcut = self._toward_goal(final, views, free)
+    def _decide(self, views: list[_View], free: dict[float, float], may_confuse: bool) -> _Act:
+        if self._decisions >= self.MAX_DECISIONS:
+            return _stop("This is my last decision; stopping here.")
+        shortcut = self._toward_goal(views, free)
         if shortcut is not None:
             return shortcut
         for _ in range(len(self._plan)):  # a subgoal found done hands on to the next one
-            answer = self._try(self._current, final, views, free, may_confuse)
-            if answer is not None:
-                if answer[0] == "A" and answer[3] > 0.0:
-                    self._moves += 1
-                return answer
+            act = self._try(self._current, views, free, may_confuse)
+            if act is not None:
+                return act
         return self._explore(views, free)
 
-    def _toward_goal(
-        self, final: Subgoal, views: list[_View], free: dict[float, float]
-    ) -> _Answer | None:
+    def _toward_goal(self, views: list[_View], free: dict[float, float]) -> _Act | None:
         """The goal's landmark in view, where it can only be the goal's (its kind belongs to the
         goal room, or the robot is on the last subgoals): go there, or stop beside it."""
+        final = self._plan[-1]
         hit = _find(views, final.landmark)
-        if hit is None or final.landmark is None:
+        if hit is None:
             return None
-        own = _TYPICAL.get(final.landmark)
-        trusted = (own is not None and own == final.room) or self._k >= len(self._plan) - 2
-        if not trusted:
+        own = _TYPICAL.get(final.landmark or "")
+        if not ((own is not None and own == final.room) or self._k >= len(self._plan) - 2):
             return None
         self._k = len(self._plan) - 1
-        ahead = free.get(hit.yaw_deg, 1.0)
-        if ahead <= 1.6:
-            return "E", 2, None, 0.0, False, f"I am at the {final.landmark}."
-        self._moves += 1
-        return (
-            "A",
-            hit.index,
-            None,
-            _drive(ahead),
-            False,
-            f"The {final.landmark} is in Image {hit.index}.",
-        )
+        if free.get(hit.yaw_deg, 1.0) <= 1.6 and hit.tags[0] == final.landmark:
+            return _stop(f"I am at the {final.landmark}.")
+        return _toward(hit, free, f"The {final.landmark} is in Image {hit.index}.")
 
     def _try(
-        self,
-        goal: Subgoal,
-        final: Subgoal,
-        views: list[_View],
-        free: dict[float, float],
-        may_confuse: bool,
-    ) -> _Answer | None:
-        seen_room = _room_seen(views)
-        last = goal is final
-        if self._decisions >= 20:
-            return "E", 2, None, 0.0, False, "I have used most of my moves; stopping here."
+        self, goal: Subgoal, views: list[_View], free: dict[float, float], may_confuse: bool
+    ) -> _Act | None:
+        """What the current subgoal asks for now, or None when it turns out done (the caller
+        goes on to the next)."""
+        last = goal is self._plan[-1]
         hit = _find(views, goal.landmark)
-        if hit is not None:
-            ahead = free.get(hit.yaw_deg, 1.0)
-            if ahead > 2.0:
-                return (
-                    "A",
-                    hit.index,
-                    None,
-                    _drive(ahead),
-                    False,
-                    f"The {goal.landmark} is in Image {hit.index}.",
-                )
+        if hit is not None:  # its landmark in view: go there; once it fills the view, turn
+            if free.get(hit.yaw_deg, 1.0) > 2.0 or hit.tags[0] != goal.landmark:
+                return _toward(hit, free, f"The {goal.landmark} is in Image {hit.index}.")
             if last:
-                return "E", 2, None, 0.0, False, f"I am at the {goal.landmark}."
+                return _stop(f"I am at the {goal.landmark}.")
             if goal.turn_deg is not None:
                 return self._take_turn(goal, free, f"I reached the {goal.landmark}.")
             self._advance()
             return None
-        if goal.landmark is None and goal.room is not None and not last:
-            if seen_room == goal.room or self._moves >= 2:
-                if goal.turn_deg is not None and not self._turned:
-                    return self._take_turn(goal, free, f"I am in the {goal.room}.")
-                self._advance()
-                return None
-            return self._explore(views, free, goal.room)
-        if goal.turn_deg is not None and goal.landmark is None and not self._turned:
-            return self._take_turn(goal, free, "The instruction turns here.")
-        if last and goal.landmark is None:
-            if goal.room is None or seen_room == goal.room or self._moves >= 3:
-                return "E", 2, None, 0.0, False, f"I am in the {goal.room or 'place described'}."
-            return self._explore(views, free, goal.room)
-        if goal.landmark is not None:
+        if goal.landmark is not None:  # not in view: look around once, then go on without it
             if may_confuse and not self._asked:
                 self._asked = True
-                return "A", 2, None, 0.0, True, f"I cannot see the {goal.landmark}."
-            if self._moves >= 3:
-                if last:
-                    return "E", 2, None, 0.0, False, f"No {goal.landmark} in sight; stopping here."
-                if goal.turn_deg is not None and not self._turned:
-                    return self._take_turn(
-                        goal, free, f"No {goal.landmark} in sight; turning as told."
-                    )
-                self._advance()
-                return None
-        if not last and goal.landmark is None and goal.turn_deg is None and goal.room is None:
+                return _Act("A", 2, None, 0.0, f"I cannot see the {goal.landmark}.", confuse=True)
+            if self._moves < 3:
+                return self._explore(views, free, goal.room)
+            if last:
+                return _stop(f"No {goal.landmark} in sight; stopping here.")
+            if goal.turn_deg is not None and not self._turned:
+                return self._take_turn(goal, free, f"No {goal.landmark} in sight; turning as told.")
             self._advance()
             return None
-        return self._explore(views, free, goal.room)
+        in_room = (
+            goal.room is None or _room_seen(views) == goal.room or self._moves >= (3 if last else 2)
+        )
+        if last:
+            return (
+                _stop(f"I am in the {goal.room or 'place described'}.")
+                if in_room
+                else self._explore(views, free, goal.room)
+            )
+        if goal.room is not None and not in_room:
+            return self._explore(views, free, goal.room)
+        if goal.turn_deg is not None and not self._turned:
+            return self._take_turn(
+                goal,
+                free,
+                f"I am in the {goal.room}." if goal.room else "The instruction turns here.",
+            )
+        self._advance()
+        return None
 
     def _explore(
         self, views: list[_View], free: dict[float, float], room: str | None = None
-    ) -> _Answer:
-        """Toward the room's objects when an image shows them, else the most open direction
-        (straight on preferred); turn away when everything is blocked."""
-        if room is not None:
-            for view in views:
-                if (
-                    any(_TYPICAL.get(t) == room for t in view.tags)
-                    and free.get(view.yaw_deg, 0.0) > 1.0
-                ):
-                    return (
-                        "A",
-                        view.index,
-                        None,
-                        _drive(free[view.yaw_deg]),
-                        False,
-                        f"The {room} is that way.",
-                    )
+    ) -> _Act:
+        """Toward the room's typical objects when an image shows them, else the most open of the
+        frontal directions; when all are blocked, a turn toward the more open side."""
+        for view in views if room is not None else ():
+            if (
+                any(_TYPICAL.get(t) == room for t in view.tags)
+                and free.get(view.yaw_deg, 0.0) > 1.0
+            ):
+                return _toward(view, free, f"The {room} is that way.")
         frontal = [v for v in views if abs(v.yaw_deg) <= 30.0 and free.get(v.yaw_deg, 0.0) >= 1.0]
-        aim = _gap(self._route, self._heading)
-        if abs(aim) > 120.0:  # the route lies well to one side: turn to it first
-            return self._face(aim, free, "Turning back toward the way the instruction goes.")
-        pick = max(
-            frontal,
-            key=lambda v: min(free.get(v.yaw_deg, 0.0), 4.0) - 0.03 * abs(_gap(v.yaw_deg, aim)),
-            default=None,
-        )
-        if pick is not None:
-            return (
-                "A",
-                pick.index,
-                None,
-                _drive(free[pick.yaw_deg]),
-                False,
+        if frontal:
+            return _toward(
+                max(frontal, key=lambda v: min(free[v.yaw_deg], 4.0)),
+                free,
                 "Going on where it is open.",
             )
-        # blocked in front: turn (only) toward the most open side, or around
-        side = max((60.0, -60.0), key=lambda yaw: free.get(yaw, 0.0))
-        if free.get(side, 0.0) < 1.0:
-            return "D", 2, None, 0.0, False, "Blocked all round in front; turning around."
-        option, image = ("B", 1) if side > 0 else ("C", 3)
-        return option, image, 60, 0.0, False, "Blocked ahead; turning toward the open side."
-
-    def _take_turn(self, goal: Subgoal, free: dict[float, float], why: str) -> _Answer:
-        assert goal.turn_deg is not None
-        self._route += goal.turn_deg
-        self._turned = True
-        self._advance()
-        return self._face(goal.turn_deg, free, why)
-
-    def _face(self, turn: float, free: dict[float, float], why: str) -> _Answer:
-        """Turn by ``turn`` degrees (left positive), driving on only where the views cover it."""
-        if abs(turn) <= 15.0:
-            return "A", 2, None, _drive(free.get(0.0, 1.0)), False, why
-        if abs(turn) >= 165.0:
-            return "D", 2, None, 0.0, False, why + " Turning around."
-        option, image = ("B", 1) if turn > 0 else ("C", 3)
-        ahead = free.get(30.0 if turn > 0 else -30.0, 0.0) if abs(turn) <= 30.0 else 0.0
-        return (
-            option,
-            image,
-            round(abs(turn)),
-            _drive(ahead),
-            False,
-            why + f" Turning {turn:+.0f} degrees.",
+        side = _open_side(free)
+        return _turn(
+            side if free.get(side, 0.0) >= 1.0 else 90.0 * side / 60.0, free, "Blocked ahead."
         )
 
-
-_Answer = tuple[str, int, "int | None", float, bool, str]
-
-
-def _gap(a: float, b: float) -> float:
-    return (a - b + 180.0) % 360.0 - 180.0
+    def _take_turn(self, goal: Subgoal, free: dict[float, float], why: str) -> _Act:
+        assert goal.turn_deg is not None
+        self._turned = True
+        self._advance()
+        return _turn(goal.turn_deg, free, why)
 
 
 def _drive(free_m: float) -> float:
+    """A safe distance from a sentence's free distance: 0.6 m short of it, 2.5 m at most."""
     return round(max(0.0, min(2.5, free_m - 0.6)), 2)
 
 
 def _find(views: list[_View], name: str | None) -> _View | None:
+    """The view showing ``name`` most prominently (nearest straight ahead on a tie)."""
     if name is None:
         return None
     showing = [v for v in views if name in v.tags]

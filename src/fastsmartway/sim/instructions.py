@@ -17,6 +17,7 @@ import random
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from ..camera import wrap_deg
 from .scene import Box, Room, Scene
 
 __all__ = [
@@ -140,10 +141,6 @@ def _heading(a: Point, b: Point) -> float:
     return math.degrees(math.atan2(b[1] - a[1], b[0] - a[0]))
 
 
-def _wrap(deg: float) -> float:
-    return (deg + 180.0) % 360.0 - 180.0
-
-
 def _turns(waypoints: Sequence[Point]) -> list[Turn]:
     """Heading changes at the interior waypoints, those closer than ``MERGE_WITHIN_M`` merged
     (a jog through a doorway cancels out), the small ones dropped."""
@@ -151,7 +148,7 @@ def _turns(waypoints: Sequence[Point]) -> list[Turn]:
     along = 0.0
     for k in range(1, len(waypoints) - 1):
         along += math.dist(waypoints[k - 1], waypoints[k])
-        change = _wrap(
+        change = wrap_deg(
             _heading(waypoints[k], waypoints[k + 1]) - _heading(waypoints[k - 1], waypoints[k])
         )
         raw.append(Turn(along, waypoints[k], change))
@@ -290,7 +287,7 @@ def route_facts(scene: Scene, waypoints: Sequence[Point], start_yaw_deg: float) 
     route = simplify(points)  # type: ignore[arg-type]
     opening = None
     if len(route) >= 2:  # the heading the robot first drives: toward the point 1 m on
-        change = _wrap(_heading(points[0], _point_at(points, 1.0)) - start_yaw_deg)  # type: ignore[arg-type]
+        change = wrap_deg(_heading(points[0], _point_at(points, 1.0)) - start_yaw_deg)  # type: ignore[arg-type]
         opening = change if abs(change) >= MIN_TURN_DEG else None
     goal = points[-1]
     goal_room = scene.room_at(*goal)
