@@ -20,7 +20,8 @@ def main() -> None:
     world.observe([0.0])  # compile or load the kernels
     print(
         f"python {sys.version.split()[0]}; scene 7: {len(scene.rooms)} rooms, "
-        f"{len(scene.walls) + len(scene.furniture)} boxes\n"
+        f"{len(scene.walls) + len(scene.furniture)} boxes ({len(world._boxes)} drawn: walls and "
+        "furniture parts)\n"
     )
     print("| observation | median | min |")
     print("|---|---|---|")

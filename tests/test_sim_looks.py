@@ -9,6 +9,7 @@ import itertools
 import numpy as np
 import pytest
 
+import fastsmartway as fsw
 from fastsmartway import sim
 from fastsmartway.sim import maps
 from fastsmartway.sim.scene import FURNITURE, ROOM_FURNITURE, Box, Room, Scene
@@ -100,3 +101,45 @@ def test_map_labels_never_overlap(monkeypatch, pixels_per_m):
         placed += len(boxes)
         dropped += len(made[-1].dropped)
     assert dropped <= placed * 0.02, (dropped, placed)
+
+
+def _brute_depth(world, yaw_deg, size):
+    """z-depth by testing every pixel's ray against every drawn box, the floor and the ceiling
+    (numpy, no shortcuts): the reference for the renderer's front-to-back painting."""
+    k = fsw.Intrinsics.from_hfov(size, size, 90.0)
+    v, u = np.mgrid[0:size, 0:size].astype(np.float64)
+    left, up = -(u - k.cx) / k.fx, -(v - k.cy) / k.fy
+    yaw = np.radians(yaw_deg)
+    dx, dy = np.cos(yaw) - left * np.sin(yaw), np.sin(yaw) + left * np.cos(yaw)
+    h = world.camera_height_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        best = np.where(up < 0, -h / up, np.where(up > 0, (world.scene.ceiling_m - h) / up, np.inf))
+        for x0, y0, x1, y1, z0, z1 in world._boxes:
+            t0 = np.full(best.shape, -np.inf)
+            t1 = np.full(best.shape, np.inf)
+            for lo, hi, o, d in ((x0, x1, world.x, dx), (y0, y1, world.y, dy), (z0, z1, h, up)):
+                a, c = (lo - o) / d, (hi - o) / d
+                inside = (o >= lo) & (o <= hi)
+                a = np.where(d == 0, np.where(inside, -np.inf, np.inf), a)
+                c = np.where(d == 0, np.where(inside, np.inf, -np.inf), c)
+                t0, t1 = np.maximum(t0, np.minimum(a, c)), np.minimum(t1, np.maximum(a, c))
+            hit = (t0 <= t1) & (t1 > 0)
+            best = np.where(hit & (np.maximum(t0, 1e-6) < best), np.maximum(t0, 1e-6), best)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_painted_depth_matches_a_ray_against_every_box(seed):
+    scene = sim.generate_scene(seed)
+    world = sim.Simulator(scene)
+    rng = np.random.default_rng(seed)
+    rows, cols = np.nonzero(world.grid.free)
+    for _ in range(4):
+        i = rng.integers(len(rows))
+        world.place(*world.grid.centre(int(rows[i]), int(cols[i])), 0.0)
+        yaw = float(rng.uniform(-180, 180))
+        depth = world.render(yaw, 48)[0]
+        expected = _brute_depth(world, yaw, 48)
+        finite = np.isfinite(expected)
+        assert np.array_equal(np.isfinite(depth), finite)
+        np.testing.assert_allclose(depth[finite], expected[finite], rtol=1e-4, atol=1e-5)

@@ -71,44 +71,52 @@ def _crossed(near, far, order):
     return m
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _first_box(boxes, near, far, face, order, m, up, cam_h, best):
-    """The nearest box a pixel's ray meets before ``best``: (index or -1, depth, shade).
-    ``order[:m]`` is sorted by column entry, so the search ends at the first box that starts
-    beyond the nearest hit so far."""
-    hit = -1
-    shade = 0.0
+@njit(cache=True, nogil=True)
+def _column_boxes(boxes, near, far, face, order, m, cam_h, fy, cy, best, hit, hit_shade):
+    """Paints the column's boxes into its rows' nearest hit (``best``, ``hit``: the box index
+    or -1, ``hit_shade``), front to back. A box is tested only on the rows its height span can
+    reach between where the column enters and leaves it, and skipped on a row whose hit is
+    already nearer than its entry."""
+    height = best.shape[0]
     for j in range(m):
         b = order[j]
-        t0 = near[b]
-        if t0 >= best:
-            break  # this box and every later one start beyond the nearest hit
-        t1 = far[b]
-        z0 = boxes[b, 4]
-        z1 = boxes[b, 5]
-        side = True
-        if up == 0.0:
-            if cam_h < z0 or cam_h > z1:
+        enter = max(near[b], 1e-6)
+        leave = far[b]
+        low = boxes[b, 4] - cam_h
+        high = boxes[b, 5] - cam_h
+        # the rays' slopes (up per metre of depth) that meet the box somewhere in the column
+        up_low = min(low / enter, low / leave)
+        up_high = max(high / enter, high / leave)
+        first = max(0, math.floor(cy - up_high * fy))
+        last = min(height - 1, math.ceil(cy - up_low * fy))
+        for v in range(first, last + 1):
+            if enter >= best[v]:
                 continue
-        else:
-            a = (z0 - cam_h) / up
-            c = (z1 - cam_h) / up
-            if a > c:
-                a, c = c, a
-            if a > t0:
-                t0 = a
-                side = False
-            if c < t1:
-                t1 = c
-            if t0 > t1:
-                continue
-        if t0 <= 0.0:
-            t0 = 1e-6
-        if t0 < best:
-            best = t0
-            hit = b
-            shade = 1.0 if not side else (0.8 if face[b] == 0 else 0.65)
-    return hit, best, shade
+            up = -(v - cy) / fy
+            t0 = near[b]
+            t1 = leave
+            side = True
+            if up == 0.0:
+                if low > 0.0 or high < 0.0:
+                    continue
+            else:
+                a = low / up
+                c = high / up
+                if a > c:
+                    a, c = c, a
+                if a > t0:
+                    t0 = a
+                    side = False
+                if c < t1:
+                    t1 = c
+                if t0 > t1:
+                    continue
+            if t0 <= 0.0:
+                t0 = 1e-6
+            if t0 < best[v]:
+                best[v] = t0
+                hit[v] = b
+                hit_shade[v] = 1.0 if not side else (0.8 if face[b] == 0 else 0.65)
 
 
 @njit(cache=True, nogil=True)
@@ -122,10 +130,10 @@ def render(
     The camera sits at ``(ox, oy, cam_h)`` looking along world yaw ``yaw`` (radians, CCW).
     Pixel ``(u, v)`` travels, per metre of z-depth, ``forward = 1``, ``left = -(u - cx) / fx``,
     ``up = -(v - cy) / fy``. Every column of a level camera is a vertical plane, so the
-    horizontal slab test runs once per column; the boxes the column crosses are sorted by where
-    it enters them, and each pixel checks heights down that list until a box starts beyond its
-    nearest hit. A floor takes its room's floor colour; a wall (``wall_label``) the wall colour
-    of the room on the camera's side of it (``room_colours[r] = floor, wall``).
+    horizontal slab test runs once per column; the boxes the column crosses are painted front to
+    back, each on the rows it can reach (``_column_boxes``). A floor takes its room's floor
+    colour; a wall (``wall_label``) the wall colour of the room on the camera's side of it
+    (``room_colours[r] = floor, wall``).
     """
     depth = np.full((height, width), np.inf, np.float32)
     labels = np.full((height, width), _NO_HIT, np.int16)
@@ -138,6 +146,9 @@ def render(
     far = np.empty(n)
     face = np.empty(n, np.int64)
     order = np.empty(n, np.int64)
+    best = np.empty(height)
+    hit = np.empty(height, np.int64)
+    hit_shade = np.empty(height)
     for u in range(width):
         left = -(u - cx) / fx
         dx = cos_y - left * sin_y
@@ -145,37 +156,34 @@ def render(
         back = 0.06 / math.sqrt(1.0 + left * left)  # 6 cm back toward the camera, in z-depth
         _column_slabs(boxes, ox, oy, dx, dy, near, far, face)
         m = _crossed(near, far, order)
-        for v in range(height):
+        for v in range(height):  # the floor below the horizon, the ceiling above
             up = -(v - cy) / fy
-            best = np.inf
-            best_label = _NO_HIT
-            best_shade = 0.0
-            best_colour = 0
-            if up < 0.0:  # the floor
-                best = -cam_h / up
-                r = _room_of(rooms, ox + best * dx, oy + best * dy)
-                best_label = 0 if r < 0 else room_labels[r]
-                best_colour = 0 if r < 0 else room_colours[r, 0]
-                best_shade = 0.85
-            elif up > 0.0:  # the ceiling
-                best = (ceiling - cam_h) / up
-                best_label = 2
-                best_shade = 0.95
-                best_colour = ceiling_colour
-            hit, t, hit_shade = _first_box(boxes, near, far, face, order, m, up, cam_h, best)
-            if hit >= 0:
-                best = t
-                best_label = box_labels[hit]
-                best_colour = box_colours[hit]
-                best_shade = hit_shade
-            if best_label == wall_label:
-                r = _room_of(rooms, ox + (best - back) * dx, oy + (best - back) * dy)
-                best_colour = wall_colour if r < 0 else room_colours[r, 1]
-            if best < np.inf:
-                depth[v, u] = best
-                labels[v, u] = best_label
-                shade[v, u] = best_shade
-                colour[v, u] = best_colour
+            best[v] = -cam_h / up if up < 0.0 else (ceiling - cam_h) / up if up > 0.0 else np.inf
+            hit[v] = -1
+        _column_boxes(boxes, near, far, face, order, m, cam_h, fy, cy, best, hit, hit_shade)
+        for v in range(height):
+            t = best[v]
+            if t == np.inf:
+                continue
+            b = hit[v]
+            if b >= 0:
+                label = box_labels[b]
+                tint = box_colours[b]
+                lit = hit_shade[v]
+                if label == wall_label:
+                    r = _room_of(rooms, ox + (t - back) * dx, oy + (t - back) * dy)
+                    tint = wall_colour if r < 0 else room_colours[r, 1]
+            elif v > cy:  # the floor (up < 0)
+                r = _room_of(rooms, ox + t * dx, oy + t * dy)
+                label = 0 if r < 0 else room_labels[r]
+                tint = 0 if r < 0 else room_colours[r, 0]
+                lit = 0.85
+            else:
+                label, tint, lit = 2, ceiling_colour, 0.95
+            depth[v, u] = t
+            labels[v, u] = label
+            shade[v, u] = lit
+            colour[v, u] = tint
     return depth, labels, shade, colour
 
 
