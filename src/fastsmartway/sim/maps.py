@@ -69,7 +69,11 @@ class Labeller:
     def add(self, xy: tuple[float, float], text: str, **kw: Any) -> bool:
         """Draw ``text`` centred on ``xy`` or as near it as is free; False if it was left out."""
         face = kw["font"]
-        left, top, right, bottom = self.draw.textbbox((0, 0), text, font=face)
+        kw.setdefault("stroke_width", 1)  # a light halo: legible over walls and furniture
+        kw.setdefault("stroke_fill", (255, 255, 255))
+        left, top, right, bottom = self.draw.textbbox(
+            (0, 0), text, font=face, stroke_width=kw["stroke_width"]
+        )
         w, h = right - left + 2, bottom - top + 2
         for dx, dy in _ring_offsets(self.reach, max(4, h // 2)):
             x = xy[0] - w / 2 + dx
