@@ -349,16 +349,18 @@ class FollowerMLLM:
             if may_confuse and not self._asked:
                 self._asked = True
                 return _Act("A", 2, None, 0.0, f"I cannot see the {goal.landmark}.", confuse=True)
-            if self._moves < 3:
+            if self._moves < 3 or last:  # the goal's landmark: searched for to the end
                 return self._explore(views, free, goal.room)
-            if last:
-                return _stop(f"No {goal.landmark} in sight; stopping here.")
             if goal.turn_deg is not None and not self._turned:
                 return self._take_turn(goal, free, f"No {goal.landmark} in sight; turning as told.")
             self._advance()
             return None
+        # a room known by its objects is entered when they are seen; any other after two moves
+        known = goal.room in _TYPICAL.values()
         in_room = (
-            goal.room is None or _room_seen(views) == goal.room or self._moves >= (3 if last else 2)
+            goal.room is None
+            or _room_seen(views) == goal.room
+            or (not known and self._moves >= (3 if last else 2))
         )
         if last:
             return (
