@@ -218,6 +218,7 @@ class FollowerMLLM:
         self._decisions = 0
         self._moves = 0
         self._asked = False
+        self._entered = False
         self._last_free: dict[float, float] = {}
         self._last_drove = False
 
@@ -363,11 +364,12 @@ class FollowerMLLM:
             or (not known and self._moves >= (3 if last else 2))
         )
         if last:
-            return (
-                _stop(f"I am in the {goal.room or 'place described'}.")
-                if in_room
-                else self._explore(views, free, goal.room)
-            )
+            if in_room and known and not self._entered:  # seen, perhaps through a doorway:
+                self._entered = True  # one move into it before stopping
+                return self._explore(views, free, goal.room)
+            if in_room:
+                return _stop(f"I am in the {goal.room or 'place described'}.")
+            return self._explore(views, free, goal.room)
         if goal.room is not None and not in_room:
             return self._explore(views, free, goal.room)
         if goal.turn_deg is not None and not self._turned:
