@@ -62,7 +62,7 @@ def _success_rate(mllm: str, seeds: range) -> float:
 
 
 def test_it_follows_instructions_far_better_than_chance():
-    """On 16 episodes (measured 0.25 when written; random: 0.0)."""
+    """On 16 episodes (measured 0.31 when written; random: 0.0)."""
     follower, chance = (
         _success_rate("follower", range(100, 116)),
         _success_rate("random", range(100, 116)),
