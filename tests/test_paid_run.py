@@ -281,7 +281,7 @@ def test_a_settings_mismatch_names_only_the_fields_that_differ(tmp_path):
         evaluate([fake_env.episode(1, 2.5)], fake_env.make_environment, fake_env.make_navigator,
                  results_path=path, progress=False, protocol="opennav")  # fmt: skip
     message = str(caught.value)
-    assert "protocol: None then, 'opennav' now" in message
+    assert "protocol: 'vlnce' then, 'opennav' now" in message
     assert "require_stop: True then, False now" in message  # what the protocol implies
     assert "episodes" not in message
     assert "dtw" not in message

@@ -81,8 +81,10 @@ def habitat_flags(parser: argparse.ArgumentParser) -> None:
         "--habitat-python", help="run habitat under this interpreter (e.g. VLN-CE's python3.8)"
     )
     parser.add_argument(
-        "--habitat-backend", help=argparse.SUPPRESS
-    )  # module:Class a bridge serves instead of habitat-sim (the tests' stand-in)
+        "--habitat-backend", metavar="MODULE:CLASS",
+        help="a backend a bridge (under --habitat-python, else this Python) serves instead of "
+        "habitat-sim, e.g. the shipped stand-in fastsmartway.habitat.standin:SimulatorBackend",
+    )  # fmt: skip
     parser.add_argument(
         "--forward-remainder", choices=("floor", "execute"), default="floor",
         help="a Safe Distance not a multiple of 0.25 m: floor it (Open-Nav's high-to-low "

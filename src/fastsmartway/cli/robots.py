@@ -31,7 +31,11 @@ def robot_parsers(commands: Any) -> None:
         "habitat-check", help="verify the habitat adapter's conventions on your habitat install"
     )
     hc.add_argument("--scenes", required=True, help="VLN-CE's scene folder")
-    hc.add_argument("--episodes-file", help="R2R-CE episodes (default: the 100 shipped ids' file)")
+    hc.add_argument(
+        "--episodes-file", required=True,
+        help="R2R-CE episodes: VLN-CE's val_unseen.json.gz or Open-Nav's OpenNav_100.json.gz "
+        "(the first of the 100 evaluation episodes whose scene is under --scenes is checked)",
+    )  # fmt: skip
     habitat_flags(hc)
 
     st = commands.add_parser(
@@ -142,10 +146,7 @@ def run_habitat_check(args: argparse.Namespace) -> int:
     from ..habitat import HabitatFactory, opennav100_ids, resolve_scene
     from ..habitat.check import run_checks, table
 
-    path = args.episodes_file
-    if path is None:
-        raise CommandError("--episodes-file: give VLN-CE's val_unseen.json.gz (or the shipped 100)")
-    episodes = load_r2r_ce(path)
+    episodes = load_r2r_ce(args.episodes_file)
     wanted = set(opennav100_ids())
     ordered = [e for e in episodes if str(e.episode_id) in wanted] or episodes
     for episode in ordered:

@@ -3,6 +3,7 @@ and the one function that turns positions into VLN-CE's metrics (``docs/evaluati
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -54,7 +55,8 @@ class Scoring:
         distance: DistanceKind = "geodesic",
     ) -> Scoring:
         """A scoring from a named protocol, or from a custom success rule when ``protocol`` is
-        None.
+        None. A custom rule that is VLN-CE's (the keywords' defaults) is the ``vlnce`` preset,
+        so a report says which rule it used (docs/evaluation.md, "Success presets").
 
         Raises:
             InvalidInputError: an unknown protocol, DTW mode or distance.
@@ -67,6 +69,9 @@ class Scoring:
                 )
         else:
             rule = SuccessRule("custom", success_distance, require_stop, inclusive, "custom")
+            vlnce = metrics.PROTOCOLS["vlnce"]
+            if dataclasses.replace(rule, name=vlnce.name, source=vlnce.source) == vlnce:
+                rule = vlnce
         return cls(rule, dtw, distance)
 
     @property
