@@ -93,7 +93,8 @@ def test_eval_writes_markdown_and_json_reports(tmp_path):
 
 
 def test_describe_npy_and_png(tmp_path):
-    """describe: three .npy views give five sentences; a 16-bit PNG needs --depth-scale."""
+    """describe: three .npy views give five sentences; one says why its outer two have no data;
+    a 16-bit PNG needs --depth-scale."""
     for name in ("l", "f", "r"):
         np.save(tmp_path / f"{name}.npy", np.full((64, 64), 2.0, np.float32))
     done = run("describe", *(str(tmp_path / f"{n}.npy") for n in ("l", "f", "r")))
@@ -101,6 +102,15 @@ def test_describe_npy_and_png(tmp_path):
     lines = done.stdout.strip().splitlines()
     assert len(lines) == 5
     assert lines[2].startswith("If you go forward, obstacle appears at 2.")
+    one = run("describe", str(tmp_path / "f.npy"))
+    assert one.returncode == 0, one.stderr
+    assert one.stdout.count("no depth data is available") == 2  # left and right 60
+    assert one.stderr.count("no image looks there") == 2
+    assert "'turn left 60 degrees': no image looks there (36 to 60 degrees)" in one.stderr
+    assert "three images at yaws 30 0 -30 cover all five directions" in one.stderr
+    np.save(tmp_path / "z.npy", np.zeros((64, 64), np.float32))  # no valid depth at all
+    blind = run("describe", str(tmp_path / "z.npy"))
+    assert blind.stderr.count("have no valid depth") == 3
     png = tmp_path / "d.png"
     Image.fromarray(np.full((32, 32), 1500, np.uint16)).save(png)
     missing = run("describe", str(png))
@@ -135,6 +145,9 @@ def test_prompt_prints_the_rendered_prompt():
         ("describe", "a.npy", "b.npy"),
         ("describe", "a.npy", "--height", "-1"),
         ("describe", "a.npy", "--height", "0.1"),
+        ("demo", "--stream"),  # the oracle answers whole: nothing to stream
+        ("eval", "--stream", "--mllm", "follower", "--episodes", "1"),
+        ("habitat-check", "--scenes", "."),  # no --episodes-file: required, as --help says
     ],
 )
 def test_bad_arguments_fail_cleanly(args, tmp_path):
@@ -146,6 +159,9 @@ def test_bad_arguments_fail_cleanly(args, tmp_path):
     done = run(*args, cwd=tmp_path)
     assert done.returncode == 2
     assert "Traceback" not in done.stderr
+    if args[0] == "habitat-check":  # argparse's own: the usage line, then the error
+        assert "the following arguments are required: --episodes-file" in done.stderr
+        return
     assert len(done.stderr.strip().splitlines()) == 1, done.stderr
     assert done.stderr.startswith("fastsmartway")
 

@@ -243,6 +243,16 @@ def test_eval_estimate_prints_the_table_and_asks_no_model(capsys, monkeypatch):
     assert "no price for 'no-such-model'" in capsys.readouterr().err
 
 
+def test_eval_estimate_prices_the_episodes_eval_would_run(capsys):
+    """Without --episodes, the estimate is of the run `eval` makes without it (20 episodes)."""
+    from fastsmartway import cli
+    from fastsmartway.cli.evaluate import PROCEDURAL_EPISODES
+
+    assert cli.main(["eval", "--estimate", "--model", "gpt-4o"]) == 0
+    assert f"({PROCEDURAL_EPISODES} episodes x 1 run(s);" in capsys.readouterr().out
+    assert PROCEDURAL_EPISODES == 20
+
+
 class _TimedSensor:
     """Frontal and panorama views after ``capture_s``; ``fail_at`` (1-based observe calls)
     raises; records when each observation started."""

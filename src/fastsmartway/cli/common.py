@@ -209,15 +209,18 @@ def choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
     openai = openai_kwargs(args)
     choice = args.mllm
     if choice == "auto":
-        if os.environ.get("FASTSMARTWAY_MODEL") or args.model:
-            choice = "openai"
-        else:
-            print(
-                "fastsmartway: no MLLM configured, using the privileged oracle baseline; set FASTSMARTWAY_MODEL "
-                "(and OPENAI_API_KEY / OPENAI_BASE_URL) or pass --mllm openai --model NAME to use a real model.",
-                file=sys.stderr,
-            )
-            choice = "oracle"
+        choice = "openai" if os.environ.get("FASTSMARTWAY_MODEL") or args.model else "oracle"
+    if getattr(args, "stream", None) and choice != "openai":
+        raise CommandError(
+            f"--stream streams an OpenAI-compatible server's replies (--mllm openai); the "
+            f"{choice} baseline answers each prompt whole, so there is nothing to stream"
+        )
+    if args.mllm == "auto" and choice == "oracle":
+        print(
+            "fastsmartway: no MLLM configured, using the privileged oracle baseline; set FASTSMARTWAY_MODEL "
+            "(and OPENAI_API_KEY / OPENAI_BASE_URL) or pass --mllm openai --model NAME to use a real model.",
+            file=sys.stderr,
+        )
     if choice == "openai":
         from ..client import OpenAIChat
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -236,4 +237,31 @@ def run_describe(args: argparse.Namespace) -> int:
             raise CommandError(f"{path}: {err}") from err
     description = describe_panorama(views) if args.panorama else describe_frontal(views)
     print(description.text)
+    if not args.panorama:
+        for note in _no_data_notes(description, views, args.hfov):
+            print(f"note: {note}", file=sys.stderr)
     return 0
+
+
+def _no_data_notes(description: Any, views: list[Any], hfov_deg: float) -> list[str]:
+    """Why each frontal direction without data has none: no image looks there (a view covers
+    its yaw +- the frontal crop, or half its field of view where that is narrower), or the
+    images there have no valid depth in the obstacle band."""
+    from ..describe import DescriberConfig
+
+    half = min(hfov_deg / 2.0, DescriberConfig().frontal_crop_deg)
+    covered = [(v.yaw_deg - half, v.yaw_deg + half) for v in views]
+    notes = []
+    for d in description.directions:
+        if d.status != "no_data":
+            continue
+        low, high = d.azimuth_range_deg
+        if any(a < high and low < b for a, b in covered):
+            notes.append(f"'{d.label}': the image(s) looking there have no valid depth in the "
+                         "obstacle band (0 / NaN pixels, or nothing between its heights)")  # fmt: skip
+        else:
+            yaws = ", ".join(f"{v.yaw_deg:g}" for v in views)
+            notes.append(f"'{d.label}': no image looks there ({low:g} to {high:g} degrees); "
+                         f"an image covers +-{half:g} degrees around its yaw (given: {yaws}), "
+                         "so three images at yaws 30 0 -30 cover all five directions")  # fmt: skip
+    return notes

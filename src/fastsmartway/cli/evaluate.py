@@ -33,11 +33,14 @@ from .common import (
 
 __all__ = ["eval_parser", "run_arm", "run_eval", "status_of"]
 
+PROCEDURAL_EPISODES = 20
+"""Procedural episodes `eval` runs, and `eval --estimate` prices, without `--episodes`."""
+
 
 def eval_parser(commands: Any) -> None:
     ev = commands.add_parser("eval", help="evaluate on N procedural episodes")
     ev.add_argument(
-        "--episodes", type=int, help="number of episodes (default 20 procedural; all of R2R-CE)"
+        "--episodes", type=int, help=f"number of episodes (default {PROCEDURAL_EPISODES} procedural; all of R2R-CE)"
     )
     _pinning_flags(ev)
     ev.add_argument(
@@ -269,7 +272,7 @@ def _eval_estimate(args: argparse.Namespace) -> int:
     if price is None:
         raise CommandError(f"no price for {model!r}: give --price-in and --price-out (USD per 1M)")
     config = agent_config(args)
-    scale, count = 1.0, args.episodes or 50
+    scale, count = 1.0, args.episodes or PROCEDURAL_EPISODES  # what `eval` would run
     if args.dataset == "r2r-ce":
         if not args.episodes_file:
             raise CommandError("--estimate --dataset r2r-ce needs --episodes-file (their lengths)")
@@ -336,7 +339,7 @@ def _wiring(args: argparse.Namespace, config: Any) -> tuple[Any, Any, Any, str, 
     choice, openai = choose_mllm(args)
     if args.seed is not None and choice == "openai":
         openai["seed"] = args.seed
-    episodes = procedural_episodes(args.episodes or 20, args.seed or 0)
+    episodes = procedural_episodes(args.episodes or PROCEDURAL_EPISODES, args.seed or 0)
     navigators = NavigatorFactory(choice, config, openai, *tagging_choice(args), order=args.order,
                                   keep_images=args.images and not args.no_traces)  # fmt: skip
     return episodes, ProceduralEnvironment, navigators, choice, openai
