@@ -59,6 +59,8 @@ RANKS: dict[str, int] = {
     "robots": 17,
     "_warmup": 18,
     "view": 18,
+    "_html": 18,
+    "report_page": 18,
     "cli": 19,
 }
 SHELL_FROM = 16  # ranks from here on are the shell (IO); below it the pure core

@@ -33,7 +33,8 @@ def test_every_report_gives_both_rules_from_the_same_rows():
     text = report.markdown()
     assert "vlnce: SR 0.00" in text
     assert "opennav: SR 100.00" in text
-    assert "the headline rule is" in text
+    assert "The headline rule is vlnce." in text
+    assert "multiplies its own success by the nDTW the headline rule measured" in text
     assert "Averaged over 1 run(s): the paper reports the mean of four runs" in text
 
 

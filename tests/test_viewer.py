@@ -294,7 +294,7 @@ def test_a_trace_that_cannot_be_drawn_is_listed_on_the_report_page(tmp_path):
     from fastsmartway import AgentConfig, sim
     from fastsmartway.eval import evaluate
     from fastsmartway.factory import NavigatorFactory
-    from fastsmartway.view import write_report_pages
+    from fastsmartway.report_page import write_report_pages
 
     report = evaluate(sim.procedural_episodes(2, 4), sim.ProceduralEnvironment,
                       NavigatorFactory("oracle", AgentConfig(), {}), workers=1, progress=False,
@@ -305,3 +305,61 @@ def test_a_trace_that_cannot_be_drawn_is_listed_on_the_report_page(tmp_path):
     assert "No page for these traces" in text
     assert f"<li>{broken}: TraceError" in text
     assert text.count('<a href="traces/') == 1
+
+
+def _doc_metrics():
+    """docs/evaluation.md's "Metrics" table: label -> definition."""
+    text = (Path(__file__).resolve().parent.parent / "docs" / "evaluation.md").read_text()
+    table = text.split("## Metrics", 1)[1].split("\n\n", 2)[1]
+    rows = [line.split(" | ", 1) for line in table.splitlines()[2:]]
+    return {label.strip("| "): definition.rstrip(" |") for label, definition in rows}
+
+
+def test_the_report_legend_is_the_docs_metrics_table_word_for_word():
+    from fastsmartway.eval.report import LABELS, LEGEND
+
+    doc = _doc_metrics()
+    assert {LABELS[name].removesuffix(" (m)"): text for name, text in LEGEND.items()} == doc
+
+
+def test_the_report_page_speaks_the_reports_language_in_chromium(browser, tmp_path):
+    """report.html in Chromium: the metrics under report.md's names and scale (x100 but NE and
+    TL), each linked to its legend entry, the opening sentences (rule, motion profile, runs
+    note), the settings, and a tokens plot that says there are none."""
+    import json
+
+    out = tmp_path / "eval"
+    assert cli.main(["eval", "--episodes", "3", "--mllm", "follower", "--no-progress",
+                     "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "report.json").read_text())
+    page, errors = _watched(browser)
+    page.goto((out / "report.html").as_uri())
+    assert errors == []
+    names = page.eval_on_selector_all("#metrics th a", "as => as.map(a => a.textContent)")
+    assert names == ["SR", "SPL", "nDTW", "SDTW", "OSR", "NE (m)", "TL (m)"]
+    cells = page.eval_on_selector_all("#metrics tr td", "ts => ts.map(t => t.textContent)")
+    keys = ["success", "spl", "ndtw", "sdtw", "oracle_success", "navigation_error", "path_length"]
+    for key, cell in zip(keys, cells, strict=True):
+        agg = report["aggregate"][key]
+        k = 1.0 if key in ("navigation_error", "path_length") else 100.0
+        lo, hi = agg["ci95"]
+        assert cell == f"{agg['mean'] * k:.2f} [{lo * k:.2f}, {hi * k:.2f}]"
+    for anchor in page.eval_on_selector_all("#metrics th a", "as => as.map(a => a.hash)"):
+        entry = page.locator(anchor)
+        assert entry.count() == 1
+        assert entry.is_visible()
+    assert "SR * nDTW" in page.locator("#legend").inner_text()
+    summary = page.locator("#summary").inner_text()
+    assert "success (vlnce): NE < 3 m and stop called" in summary
+    assert "motion profile: safe" in summary
+    assert "Averaged over 1 run(s): the paper reports the mean of four runs" in summary
+    settings = page.locator("#settings").inner_text()
+    assert "config.motion_profile" in settings
+    assert '"follower"' in settings
+    tokens = page.locator(".figure", has=page.locator("text", has_text="Tokens per episode"))
+    assert tokens.locator("text", has_text="no tokens").count() == 1
+    sr = page.eval_on_selector_all(
+        "#episodes tbody tr", "rs => rs.map(r => r.cells[2].textContent)"
+    )
+    assert set(sr) <= {"0.00", "100.00"}  # x100 as report.md prints it
+    page.close()

@@ -9,39 +9,19 @@ from __future__ import annotations
 
 import base64
 import hashlib
-import html
 import json
-import math
 import os
 import stat
 from pathlib import Path
 from typing import Any
 
 from ._checks import relative_parts
+from ._html import STYLE as _STYLE, escape as _e
 from .errors import TraceError
 from .records import FORMAT, StepRecord, Trace, read_trace
 
-__all__ = ["episode_page", "report_page", "write_episode_page", "write_report_pages"]
+__all__ = ["episode_page", "write_episode_page"]
 
-_STYLE = """
-body{font:14px/1.45 system-ui,sans-serif;margin:0;color:#1b1b1b;background:#fafafa}
-header{padding:12px 20px;background:#20303c;color:#fff}
-header h1{font-size:18px;margin:0 0 4px} header p{margin:2px 0}
-main{padding:8px 20px 40px}
-section.step{background:#fff;border:1px solid #ddd;border-radius:6px;margin:14px 0;padding:10px 14px}
-section.step.current{border-color:#2a7ae2;box-shadow:0 0 0 2px #2a7ae233}
-section.step h2{font-size:15px;margin:0 0 8px}
-.views{display:flex;flex-wrap:wrap;gap:8px}
-img.map{max-width:100%;border:1px solid #ddd} img.map-step{width:260px;float:right;margin-left:8px}
-figure{margin:0;width:180px} figure img{width:180px;height:auto;display:block;border-radius:3px}
-figcaption{font-size:12px;color:#444} .tags{color:#666;font-size:12px}
-table{border-collapse:collapse;margin:6px 0} td,th{border:1px solid #ddd;padding:2px 6px;text-align:left;vertical-align:top}
-.problem{background:#fff0f0;border-left:4px solid #d33;padding:4px 8px;margin:6px 0}
-.note{color:#555} .warn{background:#fff8e1;border-left:4px solid #e0a800;padding:4px 8px}
-pre{white-space:pre-wrap;word-break:break-word;background:#f4f4f4;padding:6px;margin:4px 0}
-.status-Completed{background:#d9f2dd} .status-In\\ Progress{background:#fff3c4} .status-Not\\ Started{background:#eee}
-nav.keys{font-size:12px;color:#ccc}
-"""
 
 _SCRIPT = """
 (function(){
@@ -62,10 +42,6 @@ _SCRIPT = """
   });
 })();
 """
-
-
-def _e(value: Any) -> str:
-    return html.escape(str(value), quote=True)
 
 
 MAX_IMAGE_BYTES = 8 * 1024 * 1024
@@ -348,242 +324,9 @@ def write_episode_page(trace_path: str | Path, out: str | Path | None = None) ->
     return page
 
 
-_SORT_SCRIPT = """
-(function(){
-  var table = document.getElementById('episodes');
-  if(!table) return;
-  var body = table.tBodies[0];
-  Array.prototype.forEach.call(table.tHead.rows[0].cells, function(th, col){
-    th.addEventListener('click', function(){
-      var rows = Array.prototype.slice.call(body.rows);
-      var asc = th.getAttribute('data-order') !== 'asc';
-      rows.sort(function(a, b){
-        var x = a.cells[col].getAttribute('data-v'), y = b.cells[col].getAttribute('data-v');
-        var nx = parseFloat(x), ny = parseFloat(y);
-        var c = (!isNaN(nx) && !isNaN(ny)) ? nx - ny : String(x).localeCompare(String(y));
-        return asc ? c : -c;
-      });
-      rows.forEach(function(r){ body.appendChild(r); });
-      th.setAttribute('data-order', asc ? 'asc' : 'desc');
-    });
-  });
-  var only = document.getElementById('errors-only');
-  only.addEventListener('change', function(){
-    Array.prototype.forEach.call(body.rows, function(r){
-      r.style.display = (only.checked && !r.classList.contains('error')) ? 'none' : '';
-    });
-  });
-})();
-"""
+def __getattr__(name: str) -> Any:  # the evaluation's pages moved to fastsmartway.report_page
+    if name in ("report_page", "write_report_pages", "compare_page", "write_compare_page"):
+        from . import report_page
 
-
-_NO_PLOTS = "<p class=\"note\">Figures need matplotlib: pip install 'fastsmartway[plots]'.</p>"
-"""What a page says in place of its figures without the ``plots`` extra."""
-
-
-def _pyplot() -> Any:
-    """matplotlib's pyplot on the Agg backend (the ``plots`` extra), or None without it."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
-    return plt
-
-
-def _svg(plt: Any, fig: Any) -> str:
-    """``fig`` laid out and drawn as inline SVG (closed afterwards)."""
-    import io
-
-    fig.tight_layout()
-    buffer = io.StringIO()
-    fig.savefig(buffer, format="svg")
-    plt.close(fig)
-    svg = buffer.getvalue()
-    return svg[svg.index("<svg") :]
-
-
-def _figures(rows: list[Any]) -> str:
-    """The report's figures as inline SVG, drawn with matplotlib (the ``plots`` extra), or a
-    line saying how to get them."""
-    plt = _pyplot()
-    if plt is None:
-        return _NO_PLOTS
-
-    ok = [r for r in rows if r.error is None]
-    figures = []
-    panels: tuple[tuple[str, Any, str], ...] = (
-        ("Navigation error (m)", [r.navigation_error for r in ok if r.navigation_error is not None
-                                  and r.navigation_error < float("inf")], "hist"),
-        ("Steps per episode", [r.steps for r in rows], "hist"),
-        ("Seconds per step", {"perception": [r.perception_s for r in rows],
-                              "inference": [r.inference_s for r in rows],
-                              "total": [r.step_total_s for r in rows]}, "box"),
-        ("Tokens per episode", [r.total_tokens for r in rows], "hist"),
-        ("Cost per episode ($)", [r.cost_usd for r in rows if r.cost_usd is not None], "hist"),
-    )  # fmt: skip
-    for title, data, kind in panels:
-        fig, ax = plt.subplots(figsize=(4.2, 2.8))
-        if kind == "box" and isinstance(data, dict):
-            ax.boxplot(list(data.values()))
-            ax.set_xticks(range(1, len(data) + 1), list(data))
-        elif data:
-            ax.hist(data, bins=min(20, max(1, len(set(data)))), color="#2a7ae2")
-        else:
-            ax.text(0.5, 0.5, "nothing to show", ha="center", va="center", transform=ax.transAxes)
-        ax.set_title(title)
-        figures.append(f'<div class="figure">{_svg(plt, fig)}</div>')
-    return f'<div class="views">{"".join(figures)}</div>'
-
-
-def report_page(report: Any, pages: dict[str, str], failed: dict[str, str] | None = None) -> str:
-    """The evaluation report as a self-contained page: the metrics under both success rules,
-    a sortable per-episode table (errors filterable) whose rows link to the episode pages
-    (``pages``: a row's trace -> the page's path relative to the report), and figures;
-    ``failed``: the traces whose page could not be made, and why."""
-    unmade = "".join(f"<li>{_e(trace)}: {_e(why)}</li>" for trace, why in (failed or {}).items())
-    if unmade:
-        unmade = f'<div class="warn">No page for these traces:<ul>{unmade}</ul></div>'
-
-    metrics = ("success", "spl", "ndtw", "sdtw", "oracle_success", "navigation_error",
-               "path_length")  # fmt: skip
-    head = "".join(f"<th>{_e(m)}</th>" for m in metrics)
-    means = "".join(
-        f"<td>{report.aggregate.get(m, {}).get('mean', float('nan')):.4f}</td>" for m in metrics
-    )
-    intervals = "".join(
-        "<td>[{:.4f}, {:.4f}]</td>".format(*report.aggregate.get(m, {}).get("ci95", [math.nan] * 2))
-        for m in metrics
-    )
-    resolvable = _e(report.resolvable() or "")
-    rules = "".join(
-        f"<tr><th>{_e(name)}</th><td>{v['success']:.4f}</td><td>{v['spl']:.4f}</td>"
-        f"<td>{v['sdtw']:.4f}</td></tr>"
-        for name, v in report.other_rules.items()
-    )
-    columns = ("episode", "run", "success", "NE (m)", "SPL", "nDTW", "steps", "tokens", "cost ($)",
-               "error")  # fmt: skip
-    body = []
-    for r in report.rows:
-        link = pages.get(r.trace or "")
-        name = f'<a href="{_e(link)}">{_e(r.episode_id)}</a>' if link else _e(r.episode_id)
-        values = (r.episode_id, r.run, r.success, r.navigation_error, r.spl, r.ndtw, r.steps,
-                  r.total_tokens, r.cost_usd, r.error_type or "")  # fmt: skip
-        shown = [name, *(_e("-" if v is None else (f"{v:.3f}" if isinstance(v, float) else v))
-                         for v in values[1:])]  # fmt: skip
-        cells = "".join(f'<td data-v="{_e("" if v is None else v)}">{s}</td>'
-                        for v, s in zip(values, shown, strict=True))  # fmt: skip
-        body.append(f'<tr class="{"error" if r.error else "ok"}">{cells}</tr>')
-    title = f"fastsmartway evaluation: {report.episodes} episodes x {report.runs} run(s)"
-    return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>
-<style>{_STYLE} .figure{{width:430px}} .figure svg{{width:100%;height:auto}} th{{cursor:pointer}}
-tr.error td{{background:#fff0f0}}</style></head>
-<body><header><h1>{_e(title)}</h1><p>{report.finished} finished, {report.errors} errors (not
-scored); headline rule: {_e(report.protocol or "custom")}; DTW {_e(report.dtw)}.</p></header>
-<main><h2>Metrics (fractions; NE and TL in metres)</h2>
-<table><tr><th></th>{head}</tr><tr><th>mean</th>{means}</tr>
-<tr><th>95% interval</th>{intervals}</tr></table><p class="note">{resolvable}</p>
-<h2>Under both success rules, from the same rows</h2>
-<table><tr><th>rule</th><th>SR</th><th>SPL</th><th>SDTW</th></tr>{rules}</table>
-<h2>Figures</h2>{_figures(report.rows)}
-<h2>Episodes</h2>{unmade}
-<label><input type="checkbox" id="errors-only"> errors only</label> (click a column to sort)
-<table id="episodes"><thead><tr>{"".join(f"<th>{_e(c)}</th>" for c in columns)}</tr></thead>
-<tbody>{"".join(body)}</tbody></table>
-</main><script>{_SORT_SCRIPT}</script></body></html>
-"""
-
-
-def write_report_pages(report: Any, folder: str | Path) -> Path:
-    """Write each traced episode's page beside its trace and ``report.html`` into ``folder``
-    (the eval's output folder, where its rows' traces are relative to)."""
-    out = Path(folder)
-    pages: dict[str, str] = {}
-    failed: dict[str, str] = {}
-    for row in report.rows:
-        if row.trace and row.trace not in pages and (out / row.trace).is_file():
-            try:
-                page = write_episode_page(out / row.trace)
-            except Exception as err:  # a trace that cannot be drawn gets no page; the report
-                failed[row.trace] = f"{type(err).__name__}: {err}"  # page lists it and why
-                continue
-            pages[row.trace] = page.relative_to(out).as_posix()
-    path = out / "report.html"
-    path.write_text(report_page(report, pages, failed), encoding="utf-8")
-    return path
-
-
-def _compare_figures(comparisons: list[dict[str, Any]], labels: dict[str, str]) -> str:
-    """The per-metric differences with their intervals, and the per-episode outcome changes,
-    as inline SVG (the ``plots`` extra), or a line saying how to get them."""
-    plt = _pyplot()
-    if plt is None:
-        return _NO_PLOTS
-
-    figures = []
-    for c in comparisons:
-        names = [n for n in c["metrics"] if n not in ("navigation_error", "path_length")]
-        fig, (left, right) = plt.subplots(1, 2, figsize=(8.4, 2.9))
-        diffs = [c["metrics"][n]["diff"] * 100 for n in names]
-        lows = [d - c["metrics"][n]["ci95"][0] * 100 for d, n in zip(diffs, names, strict=True)]
-        highs = [c["metrics"][n]["ci95"][1] * 100 - d for d, n in zip(diffs, names, strict=True)]
-        left.errorbar(range(len(names)), diffs, yerr=[lows, highs], fmt="o", color="#2a7ae2",
-                      capsize=4)  # fmt: skip
-        left.axhline(0.0, color="#888", linewidth=0.8)
-        left.set_xticks(range(len(names)), [labels[n] for n in names])
-        left.set_title("B - A (x100), 95% intervals")
-        mc = c["metrics"].get("success", {}).get("mcnemar", {"a_only": 0, "b_only": 0})
-        right.bar(["succeeds only in A", "succeeds only in B"], [mc["a_only"], mc["b_only"]],
-                  color=["#c0392b", "#27ae60"])  # fmt: skip
-        right.set_title(f"per-episode outcome changes ({c['pairs']} pairs)")
-        right.set_ylabel("episodes")
-        figures.append(f'<div class="figure wide">{_svg(plt, fig)}</div>')
-    return "".join(figures)
-
-
-def compare_page(
-    result: dict[str, Any], comparisons: list[dict[str, Any]], labels: dict[str, str]
-) -> str:
-    """``compare.html``: self-contained (inline style and SVG, no request beyond the page)."""
-    sections = []
-    for c in comparisons:
-        a, b = c["folders"]
-        rows = []
-        for name, m in c["metrics"].items():
-            k = 1.0 if name in ("navigation_error", "path_length") else 100.0
-            rows.append(
-                f"<tr><th>{_e(labels[name])}</th><td>{m['a'] * k:.2f}</td><td>{m['b'] * k:.2f}"
-                f"</td><td>{m['diff'] * k:+.2f} [{m['ci95'][0] * k:+.2f}, {m['ci95'][1] * k:+.2f}]"
-                "</td></tr>"
-            )
-        mc = c["metrics"].get("success", {}).get("mcnemar")
-        test = (f"<p>McNemar (success): {mc['a_only']} only in A, {mc['b_only']} only in B; "
-                f"exact two-sided p = {mc['p']:.4g}.</p>") if mc else ""  # fmt: skip
-        notes = "".join(f"<li>{_e(n)}</li>" for n in c["notes"])
-        sections.append(
-            f"<section><h2>{_e(b)} against {_e(a)}</h2><p>{c['pairs']} pairs.</p>"
-            "<table><tr><th>metric</th><th>A</th><th>B</th><th>B - A [95% interval]</th></tr>"
-            f"{''.join(rows)}</table>{test}<ul>{notes}</ul></section>"
-        )
-    title = f"fastsmartway comparison: {len(result['folders'])} folders"
-    return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>
-<style>{_STYLE} .figure.wide{{width:860px}} .figure svg{{width:100%;height:auto}}</style></head>
-<body><header><h1>{_e(title)}</h1><p>SR, SPL, nDTW, SDTW, OSR x100; NE and TL in metres; pairs
-matched by episode and run; intervals: a paired bootstrap over episodes (docs/evaluation.md,
-"Comparing runs").</p></header>
-<main>{"".join(sections)}<h2>Figures</h2>{_compare_figures(comparisons, labels)}</main>
-</body></html>
-"""
-
-
-def write_compare_page(result: dict[str, Any], out: str | Path) -> Path:
-    """``compare.html`` into ``out`` for ``compare.json``'s content."""
-    from .eval.compare import LABELS, comparisons_of
-
-    path = Path(out) / "compare.html"
-    path.write_text(compare_page(result, comparisons_of(result), LABELS), encoding="utf-8")
-    return path
+        return getattr(report_page, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

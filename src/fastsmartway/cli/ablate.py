@@ -49,7 +49,7 @@ def run_ablation(
     """Every arm in turn (each resumes its own results file), the cap over all of them (an
     arm may spend what the cap leaves after the others' spending), then the comparison."""
     from ..eval.compare import compare_folders, write_comparison
-    from ..view import write_compare_page
+    from ..report_page import write_compare_page
     from .evaluate import status_of
 
     arms = ablation_arms(args.ablate)

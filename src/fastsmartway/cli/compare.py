@@ -24,7 +24,7 @@ def compare_parser(commands: Any) -> None:
 
 def run_compare(args: argparse.Namespace) -> int:
     from ..eval.compare import ComparisonError, compare_folders, markdown, write_comparison
-    from ..view import write_compare_page
+    from ..report_page import write_compare_page
 
     if len(args.folders) < 2:
         raise CommandError("compare needs two folders or more")

@@ -383,7 +383,7 @@ def run_arm(args: argparse.Namespace, config: Any, out: Path, max_cost_usd: floa
     report.write(out)
     if args.dataset != "r2r-ce":
         _write_scenes(report, episodes, out)
-    from ..view import write_report_pages
+    from ..report_page import write_report_pages
 
     write_report_pages(report, out)
     return report

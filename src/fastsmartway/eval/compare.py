@@ -213,7 +213,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 def write_comparison(result: dict[str, Any], out: str | os.PathLike[str]) -> list[Path]:
     """``compare.json`` and ``compare.md`` into ``out`` (``compare.html`` is the viewer's,
-    :func:`fastsmartway.view.write_compare_page`); their paths."""
+    :func:`fastsmartway.report_page.write_compare_page`); their paths."""
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "compare.json", folder / "compare.md"]

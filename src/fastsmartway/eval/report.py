@@ -18,14 +18,32 @@ from .intervals import bootstrap_ci, per_episode, resolvable_sr_difference, wils
 from .results import EpisodeRow
 from .scoring import DistanceKind, Scoring
 
-__all__ = ["METRES", "PERCENT", "Report"]
+__all__ = ["LABELS", "LEGEND", "METRES", "PERCENT", "Report"]
 
 PERCENT = ("success", "spl", "ndtw", "sdtw", "oracle_success")
 METRES = ("navigation_error", "path_length")
-_LABELS = {
+LABELS = {
     "success": "SR", "spl": "SPL", "ndtw": "nDTW", "sdtw": "SDTW", "oracle_success": "OSR",
     "navigation_error": "NE (m)", "path_length": "TL (m)",
 }  # fmt: skip
+"""Each metric's name as the reports print it (SR, SPL, nDTW, SDTW, OSR x100; NE, TL metres)."""
+
+LEGEND = {
+    "navigation_error": "distance from the final position to the goal, by the injected distance "
+    "(the simulator's geodesic)",
+    "success": "1 when the agent called stop **and** NE < 3.0 m",
+    "oracle_success": "1 when any visited position came within 3.0 m of the goal",
+    "path_length": "sum of the Euclidean steps between consecutive positions",
+    "spl": "SR * d0 / max(d0, TL), d0 the environment's start-goal geodesic distance "
+    "(habitat-lab's at reset; the episode file's `info.geodesic_distance` is kept in the row as "
+    "`episode_geodesic_m`, and used only when the environment finds the goal unreachable)",
+    "ndtw": "exp(-DTW(P, R) / (len(R) * 3.0)), Euclidean cost, P the agent positions with "
+    "consecutive duplicates removed, R the dense ground-truth `locations` (the sparse "
+    "`reference_path` when an episode has none)",
+    "sdtw": "SR * nDTW",
+}
+"""Each metric's definition under VLN-CE's rule, word for word docs/evaluation.md's "Metrics"
+table (a test holds them equal); another preset changes the thresholds as its rule says."""
 
 
 def _value(row: EpisodeRow, name: str) -> float | None:
@@ -234,7 +252,9 @@ class Report(BaseModel):
             tokens=_tokens(rows),
         )
 
-    def _header(self) -> list[str]:
+    def header_lines(self) -> list[str]:
+        """The report's opening sentences (Markdown): errors, episodes, the rule, the DTW, the
+        motion profile, the runs note and both rules' figures."""
         rule = f"NE {self.comparison} {self.success_distance:g} m" + (
             " and stop called" if self.require_stop else " (stop not required)"
         )
@@ -270,30 +290,34 @@ class Report(BaseModel):
                 for name, v in self.other_rules.items()
             )
             lines.append(
-                f"Under both rules the paper may follow, from the same rows ({cells}); the "
-                f"headline rule is {self.protocol or 'custom'} (SDTW uses each row's nDTW, "
-                "measured under the headline rule's nDTW and DTW rules: rescore with "
-                "--rescore --protocol for the other rule's own)."
+                f"Under both rules the paper may follow, from the same rows: {cells}. The "
+                f"headline rule is {self.protocol or 'custom'}. Each rule's SDTW here multiplies "
+                "its own success by the nDTW the headline rule measured (the rules also differ "
+                "in how nDTW is measured); `fastsmartway eval --rescore DIR --protocol NAME` "
+                "gives a rule's own nDTW and SDTW."
             )
         return lines
 
-    def _metrics_table(self) -> list[str]:
-        both = self.errors > 0
+    def metric_rows(self) -> tuple[list[str], list[tuple[str, str, list[str]]]]:
+        """The metrics table as the reports print it: the column heads, then per metric its
+        key, its label (``LABELS``) and its cells (x100 or metres, with the interval)."""
         head = "mean ± std [95% interval]" if self.runs > 1 else "value [95% interval]"
-        lines = [
-            "| metric | "
-            + (
-                f"{head} (errors left out) | {head} (errors as failures) |" if both else f"{head} |"
-            ),
-            "|---|---|" + ("---|" if both else ""),
-        ]
-        for name, label in _LABELS.items():
+        both = self.errors > 0
+        heads = [f"{head} (errors left out)", f"{head} (errors as failures)"] if both else [head]
+        rows = []
+        for name, label in LABELS.items():
             if name not in self.aggregate and name not in self.aggregate_errors_as_failures:
                 continue
             cells = [self._cell(self.aggregate, name)]
             if both:
                 cells.append(self._cell(self.aggregate_errors_as_failures, name))
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+            rows.append((name, label, cells))
+        return heads, rows
+
+    def _metrics_table(self) -> list[str]:
+        heads, rows = self.metric_rows()
+        lines = ["| metric | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
+        lines += [f"| {label} | " + " | ".join(cells) + " |" for _, label, cells in rows]
         lines.append("\nIntervals in brackets: 95% (Wilson for SR and OSR of one run, else a "
                      "bootstrap over episodes).")  # fmt: skip
         if self.resolvable():
@@ -348,16 +372,25 @@ class Report(BaseModel):
     def markdown(self) -> str:
         """The report as Markdown: errors first, the metrics (SR, SPL, nDTW, SDTW, OSR x100;
         NE, TL in metres), latency, tokens and cost, the settings and one row per episode."""
-        lines = [*self._header(), "", *self._metrics_table()]
+        lines = [*self.header_lines(), "", *self._metrics_table()]
+        lines += ["", "| per step | seconds |", "|---|---|"]
+        lines += [f"| {stage} | {seconds:.3f} |" for stage, seconds in self.latency_rows()]
+        lines += ["", *self.usage_lines()]
+        settings = {k: v for k, v in self.settings.items() if k != "episodes"}
+        lines += ["", "## Settings", "", "```json", json.dumps(settings, indent=2, default=str),
+                  "```", "", "## Episodes", "", *self._episodes_table()]  # fmt: skip
+        return "\n".join(lines) + "\n"
+
+    def latency_rows(self) -> list[tuple[str, float]]:
+        """Seconds per step: perception, inference and the whole step (the paper's Table I)."""
         lat = self.latency_s
-        lines += [
-            "",
-            "| per step | seconds |",
-            "|---|---|",
-            f"| perception | {lat['perception_per_step']:.3f} |",
-            f"| inference | {lat['inference_per_step']:.3f} |",
-            f"| total | {lat['total_per_step']:.3f} |",
-            "",
+        return [("perception", lat["perception_per_step"]), ("inference", lat["inference_per_step"]),
+                ("total", lat["total_per_step"])]  # fmt: skip
+
+    def usage_lines(self) -> list[str]:
+        """Steps, tokens, tagging and cost, as sentences."""
+        lat = self.latency_s
+        lines = [
             f"Steps per episode: {lat['steps_per_episode']:.1f}. Tokens: {self.tokens['total']:.0f} in all, "
             f"{self.tokens['per_episode']:.0f} per episode, "
             f"{self.tokens.get('cached', 0.0):.0f} prompt tokens served from the server's cache.",
@@ -377,10 +410,7 @@ class Report(BaseModel):
                 f"Usage unknown for {self.usage_unknown_steps} model call(s) (the server reported "
                 "none, or the call was abandoned at its deadline): their cost is not in the totals."
             )
-        settings = {k: v for k, v in self.settings.items() if k != "episodes"}
-        lines += ["", "## Settings", "", "```json", json.dumps(settings, indent=2, default=str),
-                  "```", "", "## Episodes", "", *self._episodes_table()]  # fmt: skip
-        return "\n".join(lines) + "\n"
+        return lines
 
     def write(self, folder: str | os.PathLike[str], stem: str = "report") -> tuple[Path, Path]:
         """Write ``{stem}.json`` and ``{stem}.md`` into ``folder``; returns both paths."""
