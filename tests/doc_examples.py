@@ -1,4 +1,4 @@
-"""The docs' examples as tests (docs/conventions.md, "Examples in the docs"), through Sybil.
+"""The docs' examples as tests (docs/architecture.md, "Examples in the docs"), through Sybil.
 
 Every fenced ``python`` block in README.md and docs/*.md runs, in order, one namespace per
 document, in a fresh working directory per document (with ``tests/`` linked into it, so the
