@@ -40,7 +40,9 @@ PROCEDURAL_EPISODES = 20
 def eval_parser(commands: Any) -> None:
     ev = commands.add_parser("eval", help="evaluate on N procedural episodes")
     ev.add_argument(
-        "--episodes", type=int, help=f"number of episodes (default {PROCEDURAL_EPISODES} procedural; all of R2R-CE)"
+        "--episodes",
+        type=int,
+        help=f"number of episodes (default {PROCEDURAL_EPISODES} procedural; all of R2R-CE)",
     )
     _pinning_flags(ev)
     ev.add_argument(
