@@ -96,3 +96,26 @@ def test_one_follower_over_two_episodes_answers_as_two_fresh_ones():
             answers.append([r.decision.to_json_dict() for r in nav.records if r.decision])
             nav.close()
         assert answers[0] == answers[1], seed
+
+
+def test_a_drive_the_clamp_cut_short_is_followed_by_a_step_aside():
+    """A drive that shortened the distance ahead by less than half of what it asked (the robot's
+    clamp stopped it at something beside the way) is not asked again: the next answer steps
+    aside toward the more open 30-degree view; a drive that got there is not second-guessed."""
+    from fastsmartway.sim.follower import SIDESTEP_M, _View
+
+    views = [_View(1, 30.0, ()), _View(2, 0.0, ()), _View(3, -30.0, ())]
+    before = {60.0: 3.0, 30.0: 2.2, 0.0: 3.5, -30.0: 1.0, -60.0: 1.0}
+    outcomes = {}
+    for name, ahead in (("clamped", 3.3), ("arrived", 1.0)):
+        follower = sim.FollowerMLLM()
+        follower._start("Walk forward. Walk into the kitchen. Stop in the kitchen.")
+        first = follower._step(views, before, False)
+        assert (first.option, first.image) == ("A", 2)
+        assert first.safe == pytest.approx(2.5)
+        outcomes[name] = follower._step(views, {**before, 0.0: ahead}, False)
+    aside = outcomes["clamped"]
+    assert aside.thought == "The last move went nowhere; stepping aside."
+    assert (aside.option, aside.image) == ("A", 1)  # left 30 is more open than right 30
+    assert 0.0 < aside.safe <= SIDESTEP_M
+    assert "went nowhere" not in outcomes["arrived"].thought

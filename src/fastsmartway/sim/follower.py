@@ -194,6 +194,13 @@ def _open_side(free: dict[float, float]) -> float:
     return max((60.0, -60.0), key=lambda yaw: free.get(yaw, 0.0))
 
 
+STUCK_SHARE = 0.5
+"""A drive that shortened the distance ahead by less than this share of the distance it asked
+for went nowhere (the robot's clamp stopped it at an obstacle beside the way)."""
+SIDESTEP_M = 1.2
+"""How far the step aside after a drive that went nowhere asks to go, at most."""
+
+
 class FollowerMLLM:
     """Follows the instruction from the prompt's text alone (no privileged state).
 
@@ -221,6 +228,7 @@ class FollowerMLLM:
         self._entered = False
         self._last_free: dict[float, float] = {}
         self._last_drove = False
+        self._last_drive: tuple[float, float] | None = None
 
     @property
     def _current(self) -> Subgoal:
@@ -251,6 +259,7 @@ class FollowerMLLM:
         self._decisions += 1
         if spec.panorama:
             index, safe, thought = self._choose_view(views, free)
+            self._last_drive = None  # a panorama's drive is not checked (its views are 30 apart)
             text = reply_for(spec, rules, thought=thought, image=index, safe=safe)
         else:
             act = self._step(views, free, rules.disambiguation)
@@ -288,20 +297,39 @@ class FollowerMLLM:
         )
 
     def _step(self, views: list[_View], free: dict[float, float], may_confuse: bool) -> _Act:
-        """A frontal step; a forward move that went nowhere (the same sentences again) is
-        followed by a turn toward the open side rather than the same ask."""
+        """A frontal step. After a drive that went nowhere (the sentences are the same, or the
+        distance ahead shrank by less than ``STUCK_SHARE`` of the drive asked: the robot's
+        safety clamp stopped it short), a step aside toward the more open of the two 30-degree
+        views, or a turn toward the open side when both are blocked, rather than the same ask."""
         stuck = self._last_drove and free == self._last_free
+        if self._last_drive is not None and 0.0 in free:
+            before, asked = self._last_drive
+            stuck = stuck or before - free[0.0] < STUCK_SHARE * asked
         self._last_free = dict(free)
         if stuck and self._decisions < self.MAX_DECISIONS:
-            act = _turn(
-                60.0 if _open_side(free) > 0 else -60.0, free, "The last move went nowhere."
-            )
+            act = self._step_aside(views, free)
         else:
             act = self._decide(views, free, may_confuse)
         self._last_drove = act.drives
+        yaw = _yaw_of_act(act, views)
+        self._remember_drive(yaw, act.safe if act.drives else 0.0, free)
         if act.drives:
             self._moves += 1
         return act
+
+    def _remember_drive(self, yaw: float | None, safe: float, free: dict[float, float]) -> None:
+        """What the next frontal step checks the drive against: the free distance the way it
+        went, and how far it asked to go (a drive under 0.3 m is not checked)."""
+        ok = yaw is not None and yaw in free and safe > 0.3
+        self._last_drive = (free[yaw], safe) if ok and yaw is not None else None
+
+    def _step_aside(self, views: list[_View], free: dict[float, float]) -> _Act:
+        side = max((30.0, -30.0), key=lambda yaw: free.get(yaw, 0.0))
+        view = next((v for v in views if v.yaw_deg == side), None)
+        if view is not None and free.get(side, 0.0) >= 1.0:
+            return _Act("A", view.index, None, min(SIDESTEP_M, _drive(free[side])),
+                        "The last move went nowhere; stepping aside.")  # fmt: skip
+        return _turn(60.0 if _open_side(free) > 0 else -60.0, free, "The last move went nowhere.")
 
     def _decide(self, views: list[_View], free: dict[float, float], may_confuse: bool) -> _Act:
         if self._decisions >= self.MAX_DECISIONS:
@@ -409,6 +437,16 @@ class FollowerMLLM:
         self._turned = True
         self._advance()
         return _turn(goal.turn_deg, free, why)
+
+
+def _yaw_of_act(act: _Act, views: list[_View]) -> float | None:
+    """The way an answer drives, relative to the heading now: its image's yaw (A), or its
+    turn (B, C)."""
+    if act.option == "A":
+        return next((v.yaw_deg for v in views if v.index == act.image), None)
+    if act.option in "BC" and act.degree is not None:
+        return float(act.degree) * (1.0 if act.option == "B" else -1.0)
+    return None
 
 
 def _drive(free_m: float) -> float:
