@@ -356,6 +356,7 @@ def test_the_report_page_speaks_the_reports_language_in_chromium(browser, tmp_pa
     settings = page.locator("#settings").inner_text()
     assert "config.motion_profile" in settings
     assert '"follower"' in settings
+    assert "motion_profile: safe clamps every forward motion" in page.locator("main").inner_text()
     tokens = page.locator(".figure", has=page.locator("text", has_text="Tokens per episode"))
     assert tokens.locator("text", has_text="no tokens").count() == 1
     sr = page.eval_on_selector_all(

@@ -168,6 +168,15 @@ _KEY_SETTINGS = (
 )  # fmt: skip
 """The settings the page lists first (the rest are in the JSON below them)."""
 
+_SETTINGS_NOTE = (
+    "motion_profile: safe clamps every forward motion to the free corridor the depth shows; "
+    "paper drives the distance the model answered, as the paper does (docs/evaluation.md, "
+    '"Motion profiles"). protocol: the headline success rule (the presets under "Success '
+    "presets\"). dtw: exact DTW, or VLN-CE's fastdtw. fpbr_prediction: whether the reply "
+    "carries the Prediction the next step reads (the paper's step has none)."
+)
+"""What the settings a newcomer asks about first mean, in one line each."""
+
 
 def _settings(settings: dict[str, Any]) -> str:
     """The run's settings: the ones that decide a comparison as a table, then all of them
@@ -181,7 +190,8 @@ def _settings(settings: dict[str, Any]) -> str:
             rows.append(f"<tr><th>{_e(key)}</th><td>{_e(json.dumps(value, default=str))}</td></tr>")
     everything = {k: v for k, v in settings.items() if k != "episodes"}
     return (
-        f'<table id="settings">{"".join(rows)}</table><details><summary>All settings (as '
+        f'<table id="settings">{"".join(rows)}</table><p class="note">{_e(_SETTINGS_NOTE)}</p>'
+        "<details><summary>All settings (as "
         f"report.md and the results file record them)</summary><pre>"
         f"{_e(json.dumps(everything, indent=2, default=str))}</pre></details>"
     )
