@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ._html import STYLE as _STYLE, escape as _e
-from .eval.report import LABELS, LEGEND
+from .eval.report import INTERVALS_NOTE, LABELS, LEGEND
 from .view import write_episode_page
 
 __all__ = ["compare_page", "report_page", "write_compare_page", "write_report_pages"]
@@ -150,8 +150,7 @@ def _metrics(report: Any) -> str:
     )
     units = (
         "SR, SPL, nDTW, SDTW and OSR x100 (as the paper's Table II prints them), NE and TL in "
-        "metres. Intervals in brackets: 95% (Wilson for SR and OSR of one run, else a bootstrap "
-        "over episodes)."
+        f"metres. {INTERVALS_NOTE}"
     )
     return (
         f'{table}<p class="note">{_e(units)} {_e(report.resolvable() or "")}</p>'
@@ -178,9 +177,10 @@ _SETTINGS_NOTE = (
 """What the settings a newcomer asks about first mean, in one line each."""
 
 
-def _settings(settings: dict[str, Any]) -> str:
+def _settings(report: Any) -> str:
     """The run's settings: the ones that decide a comparison as a table, then all of them
     (report.md's JSON) folded."""
+    settings = report.settings
     rows = []
     for key in _KEY_SETTINGS:
         value: Any = settings
@@ -188,7 +188,7 @@ def _settings(settings: dict[str, Any]) -> str:
             value = value.get(part) if isinstance(value, dict) else None
         if value is not None:
             rows.append(f"<tr><th>{_e(key)}</th><td>{_e(json.dumps(value, default=str))}</td></tr>")
-    everything = {k: v for k, v in settings.items() if k != "episodes"}
+    everything = report.recorded_settings()
     return (
         f'<table id="settings">{"".join(rows)}</table><p class="note">{_e(_SETTINGS_NOTE)}</p>'
         "<details><summary>All settings (as "
@@ -243,7 +243,7 @@ tr.error td{{background:#fff0f0}} dt{{font-weight:600;margin-top:4px}} dd{{margi
 <h2>Time, tokens and cost</h2>
 <table id="latency"><tr><th>per step</th><th>seconds</th></tr>{latency}</table>
 {"".join(f"<p>{_inline(line)}</p>" for line in report.usage_lines())}
-<h2>Settings</h2>{_settings(report.settings)}
+<h2>Settings</h2>{_settings(report)}
 <h2>Figures</h2>{_figures(report.rows)}
 <h2>Episodes</h2>{unmade}
 <label><input type="checkbox" id="errors-only"> errors only</label> (click a column to sort;

@@ -210,7 +210,7 @@ def choose_mllm(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
     choice = args.mllm
     if choice == "auto":
         choice = "openai" if os.environ.get("FASTSMARTWAY_MODEL") or args.model else "oracle"
-    if getattr(args, "stream", None) and choice != "openai":
+    if args.stream and choice != "openai":
         raise CommandError(
             f"--stream streams an OpenAI-compatible server's replies (--mllm openai); the "
             f"{choice} baseline answers each prompt whole, so there is nothing to stream"

@@ -450,7 +450,7 @@ def _habitat_run(args: argparse.Namespace, config: Any) -> Any:
         raise CommandError(
             "--mllm oracle reads the built-in simulator's map: use follower, random or openai"
         )
-    choice, openai = (args.mllm, {}) if args.mllm in ("random", "follower") else choose_mllm(args)
+    choice, openai = choose_mllm(args)
     if args.seed is not None and choice == "openai":
         openai["seed"] = args.seed
     if choice == "oracle":

@@ -18,7 +18,7 @@ from .intervals import bootstrap_ci, per_episode, resolvable_sr_difference, wils
 from .results import EpisodeRow
 from .scoring import DistanceKind, Scoring
 
-__all__ = ["LABELS", "LEGEND", "METRES", "PERCENT", "Report"]
+__all__ = ["INTERVALS_NOTE", "LABELS", "LEGEND", "METRES", "PERCENT", "Report"]
 
 PERCENT = ("success", "spl", "ndtw", "sdtw", "oracle_success")
 METRES = ("navigation_error", "path_length")
@@ -27,6 +27,11 @@ LABELS = {
     "navigation_error": "NE (m)", "path_length": "TL (m)",
 }  # fmt: skip
 """Each metric's name as the reports print it (SR, SPL, nDTW, SDTW, OSR x100; NE, TL metres)."""
+
+INTERVALS_NOTE = (
+    "Intervals in brackets: 95% (Wilson for SR and OSR of one run, else a bootstrap over episodes)."
+)
+"""How the reports' intervals were computed, as report.md and report.html say it."""
 
 LEGEND = {
     "navigation_error": "distance from the final position to the goal, by the injected distance "
@@ -318,8 +323,7 @@ class Report(BaseModel):
         heads, rows = self.metric_rows()
         lines = ["| metric | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
         lines += [f"| {label} | " + " | ".join(cells) + " |" for _, label, cells in rows]
-        lines.append("\nIntervals in brackets: 95% (Wilson for SR and OSR of one run, else a "
-                     "bootstrap over episodes).")  # fmt: skip
+        lines.append(f"\n{INTERVALS_NOTE}")
         if self.resolvable():
             lines.append(str(self.resolvable()))
         if self.unreachable:
@@ -376,10 +380,14 @@ class Report(BaseModel):
         lines += ["", "| per step | seconds |", "|---|---|"]
         lines += [f"| {stage} | {seconds:.3f} |" for stage, seconds in self.latency_rows()]
         lines += ["", *self.usage_lines()]
-        settings = {k: v for k, v in self.settings.items() if k != "episodes"}
+        settings = self.recorded_settings()
         lines += ["", "## Settings", "", "```json", json.dumps(settings, indent=2, default=str),
                   "```", "", "## Episodes", "", *self._episodes_table()]  # fmt: skip
         return "\n".join(lines) + "\n"
+
+    def recorded_settings(self) -> dict[str, Any]:
+        """The run's settings as the reports print them (the episode ids left out)."""
+        return {k: v for k, v in self.settings.items() if k != "episodes"}
 
     def latency_rows(self) -> list[tuple[str, float]]:
         """Seconds per step: perception, inference and the whole step (the paper's Table I)."""

@@ -311,17 +311,14 @@ class FollowerMLLM:
         else:
             act = self._decide(views, free, may_confuse)
         self._last_drove = act.drives
-        yaw = _yaw_of_act(act, views)
-        self._remember_drive(yaw, act.safe if act.drives else 0.0, free)
+        # what the next step checks this drive against: the free distance the way it goes and
+        # how far it asks to go (a drive under 0.3 m is not checked)
+        yaw = next((v.yaw_deg for v in views if v.index == act.image), None)
+        checked = act.drives and act.safe > 0.3 and yaw is not None and yaw in free
+        self._last_drive = (free[yaw], act.safe) if checked and yaw is not None else None
         if act.drives:
             self._moves += 1
         return act
-
-    def _remember_drive(self, yaw: float | None, safe: float, free: dict[float, float]) -> None:
-        """What the next frontal step checks the drive against: the free distance the way it
-        went, and how far it asked to go (a drive under 0.3 m is not checked)."""
-        ok = yaw is not None and yaw in free and safe > 0.3
-        self._last_drive = (free[yaw], safe) if ok and yaw is not None else None
 
     def _step_aside(self, views: list[_View], free: dict[float, float]) -> _Act:
         side = max((30.0, -30.0), key=lambda yaw: free.get(yaw, 0.0))
@@ -437,16 +434,6 @@ class FollowerMLLM:
         self._turned = True
         self._advance()
         return _turn(goal.turn_deg, free, why)
-
-
-def _yaw_of_act(act: _Act, views: list[_View]) -> float | None:
-    """The way an answer drives, relative to the heading now: its image's yaw (A), or its
-    turn (B, C)."""
-    if act.option == "A":
-        return next((v.yaw_deg for v in views if v.index == act.image), None)
-    if act.option in "BC" and act.degree is not None:
-        return float(act.degree) * (1.0 if act.option == "B" else -1.0)
-    return None
 
 
 def _drive(free_m: float) -> float:
